@@ -116,10 +116,22 @@ def part_quick():
     run_end_to_end("quick PEM cosim (make run)", scenario("scenarios/quick.toml"))
 
 
-def part_paper_pem():
-    for combine in ("paper", "independent"):
-        sc = scenario("scenarios/paper_7_1.toml", pem__combine=combine, run__lanes=200)
-        run_end_to_end(f"paper PEM 200 {combine} cosim", sc)
+def lanes_per_worker(p, workers: int = 2, most: int = 640) -> int:
+    """Lanes per batch that give every worker the same number of equal
+    batches (each batch pays the same fixed per-step work), at most ``most``
+    lanes (every lane is a set of FMI variables: the paper's structure unit
+    has about 1000 per lane)."""
+    n = len(ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)[0]) + 1
+    rounds = -(-n // (workers * most))
+    return -(-n // (workers * rounds))
+
+
+def part_paper_pem(combines=("paper", "independent")):
+    for combine in combines:
+        p = params("scenarios/paper_7_1.toml", pem__combine=combine)
+        lanes = lanes_per_worker(p)
+        sc = scenario("scenarios/paper_7_1.toml", pem__combine=combine, run__lanes=lanes)
+        run_end_to_end(f"paper PEM 200 {combine} cosim, {lanes} lanes per batch", sc)
 
 
 def part_paper_mcm(n=64):

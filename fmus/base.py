@@ -12,7 +12,16 @@ InitialUnknowns of calculated parameters.
 
 Outputs are computed on demand, per group (``output_group``): a ``get``
 after a ``set`` or a step computes the groups it reads, once, so outputs with
-direct feedthrough reflect the latest inputs.
+direct feedthrough reflect the latest inputs.  ``inputs_fresh`` tells the
+units whether an input was set since the last step (so the inputs belong to
+the current instant) or not (a master that reads outputs right after
+fmi2DoStep, before it sets the new inputs: the units then evaluate the
+feedthrough with their own extrapolation of the inputs).  Reading an output
+never changes the unit's trajectory.
+
+Parameters set in initialization mode (FMI 2.0 allows it for fixed
+parameters) are honoured: the unit builds its model again before it next
+computes anything.
 """
 from __future__ import annotations
 
@@ -60,6 +69,9 @@ class VectorSlave(Fmi2Slave):
         self._groups: list = []  # (lo, hi, compute) of output index ranges
         self._dirty: set = set()
         self._phase = "instantiated"
+        self._rebuild = False  # a parameter was set in initialization mode
+        self.inputs_set = False  # an input has been set at all
+        self.inputs_fresh = True  # an input was set since the last step (or no step yet)
 
     # ---------------------------------------------------------------- declare
     def real(self, name, causality, variability=V.continuous, initial=None, unit=None,
@@ -104,6 +116,9 @@ class VectorSlave(Fmi2Slave):
         self._i = np.array([v.start for v in self._decl["int"]], dtype=np.int64)
         self._s = [v.start for v in self._decl["str"]]
         self._nr, self._ni = len(self._r), len(self._i)
+        is_ = lambda kind, c: np.array([v.causality == c for v in self._decl[kind]], dtype=bool)
+        self._input_r = is_("real", C.input)
+        self._param = {k: is_(k, C.parameter) for k in ("real", "int", "str")}
 
     def idx(self, name: str) -> int:
         return self._index[name][1]
@@ -111,6 +126,7 @@ class VectorSlave(Fmi2Slave):
     # ---------------------------------------------------------------- get/set
     def get_real(self, vrs):
         v = np.asarray(vrs, dtype=np.intp)
+        self._rebuild_if_needed()
         if self._dirty and self._phase in ("initialization", "running"):
             lo, hi = v.min(), v.max() + 1
             for g in list(self._dirty):
@@ -122,16 +138,28 @@ class VectorSlave(Fmi2Slave):
     def _changed(self) -> None:
         self._dirty = set(self._groups)
 
+    def compute_group(self, compute) -> None:
+        """Bring the output group computed by ``compute`` up to date (for an
+        output computed from another group's values)."""
+        for g in list(self._dirty):
+            if g[2] == compute:
+                self._dirty.discard(g)
+                compute()
+
     def set_real(self, vrs, values):
-        self._r[vrs] = values
-        self._changed()
+        v = np.asarray(vrs, dtype=np.intp)
+        self._r[v] = values
+        if self._input_r[v].any():
+            self.inputs_set = self.inputs_fresh = True
+        self._set_parameters("real", v)
 
     def get_integer(self, vrs):
         return self._i[np.asarray(vrs, dtype=int) - self._nr].tolist()
 
     def set_integer(self, vrs, values):
-        self._i[np.asarray(vrs, dtype=int) - self._nr] = values
-        self._changed()
+        v = np.asarray(vrs, dtype=np.intp) - self._nr
+        self._i[v] = values
+        self._set_parameters("int", v)
 
     def get_string(self, vrs):
         off = self._nr + self._ni
@@ -141,7 +169,20 @@ class VectorSlave(Fmi2Slave):
         off = self._nr + self._ni
         for v, s in zip(vrs, values):
             self._s[v - off] = s
+        self._set_parameters("str", np.asarray(vrs, dtype=np.intp) - off)
+
+    def _set_parameters(self, kind, idx) -> None:
+        """After a set: outputs are stale; a parameter set in initialization
+        mode means the model must be built again."""
+        if self._phase == "initialization" and self._param[kind][idx].any():
+            self._rebuild = True
         self._changed()
+
+    def _rebuild_if_needed(self) -> None:
+        if self._rebuild and self._phase == "initialization":
+            self._rebuild = False
+            self._guard(self.build)
+            self._changed()
 
     def get_boolean(self, vrs):
         raise TypeError("railquake units have no Boolean variables")
@@ -156,12 +197,14 @@ class VectorSlave(Fmi2Slave):
         self._changed()
 
     def exit_initialization_mode(self):
+        self._rebuild_if_needed()
         self._guard(self.initial_state)
         self._phase = "running"
         self._changed()
 
     def do_step(self, current_time, step_size):
         ok = self._guard(lambda: self.advance(current_time, step_size))
+        self.inputs_fresh = False
         self._changed()
         return ok
 
@@ -188,13 +231,15 @@ class VectorSlave(Fmi2Slave):
     # ---------------------------------------------------------------- state
     def _get_fmu_state(self):
         return {"r": self._r.copy(), "i": self._i.copy(), "s": list(self._s),
-                "phase": self._phase, "extra": self.extra_state()}
+                "phase": self._phase, "inputs": (self.inputs_set, self.inputs_fresh),
+                "extra": self.extra_state()}
 
     def _set_fmu_state(self, state):
         self._r[:] = state["r"]
         self._i[:] = state["i"]
         self._s[:] = state["s"]
         self._phase = state["phase"]
+        self.inputs_set, self.inputs_fresh = state["inputs"]
         self.restore_extra_state(state["extra"])
         self._changed()
 
@@ -246,6 +291,10 @@ class VectorSlave(Fmi2Slave):
                 ud.append(_unit_element(u))
             pos = list(root).index(root.find("CoSimulation")) + 1
             root.insert(pos, ud)
+        for sv in root.iter("ScalarVariable"):
+            string = sv.find("String")
+            if string is not None and string.get("start"):
+                string.set("start", protect_whitespace(string.get("start")))
         calc = [i + 1 for i, sv in enumerate(root.iter("ScalarVariable"))
                 if sv.get("causality") == "calculatedParameter"]
         if calc:
@@ -254,6 +303,30 @@ class VectorSlave(Fmi2Slave):
             for i in calc:
                 SubElement(init, "Unknown", attrib={"index": str(i)})
         return root
+
+
+# Newlines, tabs and carriage returns in an attribute value must be written as
+# character references, or an XML parser normalizes them to spaces (XML 1.0
+# section 3.3.3): the scenario TOML would lose its line structure.  pythonfmu
+# serializes with minidom, which writes them raw, so to_xml marks them with
+# private-use characters and the build replaces those by references.
+_WHITESPACE = {"\n": ("\ue00a", "&#10;"), "\r": ("\ue00d", "&#13;"), "\t": ("\ue009", "&#9;")}
+
+
+def protect_whitespace(text: str) -> str:
+    if any(mark in text for mark, _ in _WHITESPACE.values()):
+        raise ValueError("a string start value contains a private-use marker character")
+    for ch, (mark, _) in _WHITESPACE.items():
+        text = text.replace(ch, mark)
+    return text
+
+
+def reference_whitespace(xml: str) -> str:
+    """The serialized modelDescription with the marks of protect_whitespace
+    as character references."""
+    for mark, ref in _WHITESPACE.values():
+        xml = xml.replace(mark, ref)
+    return xml
 
 
 _BASE = {"m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "rad": {"rad": 1},

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 
-from .base import CONFIG
+from .base import CONFIG, reference_whitespace
 
 ROOT = Path(__file__).resolve().parent.parent
 UNITS = {"vehicle": ("railquake_vehicle.py", "TrainVehicle"),
@@ -60,9 +60,20 @@ def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir="build/fmu
                                      canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                                      needsExecutionTool=True)
         dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(built), dest.with_suffix(".tmp"))
+        _finish(Path(built), dest.with_suffix(".tmp"))
         dest.with_suffix(".tmp").replace(dest)
     return dest
+
+
+def _finish(built: Path, out: Path) -> None:
+    """Copy the FMU pythonfmu built, with the whitespace of string start
+    values in its modelDescription as character references (fmus.base)."""
+    with zipfile.ZipFile(built) as src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = reference_whitespace(data.decode("utf-8")).encode("utf-8")
+            dst.writestr(info, data, compress_type=info.compress_type)
 
 
 def build_all(scenario_text: str, lanes: int = 1, out_dir="build/fmus",

@@ -36,6 +36,15 @@ class SignalExcitation:
         for g, sig in self.ground.items():
             (sig.start(t, *ag[g]) if first else sig.update(t, *ag[g], h=h))
 
+    def extrapolated(self) -> "SignalExcitation":
+        """The excitation beyond the current step: Taylor extrapolation from
+        the latest values received."""
+        out = SignalExcitation(self.n_axles, self.lanes, False)
+        for mine, theirs in ((self.track, out.track), (self.ground, out.ground)):
+            for key, sig in mine.items():
+                theirs[key].start(*sig.cur)
+        return out
+
     def __call__(self, t: float, x_axles=None, speed=None) -> Values:
         r, dr, ddr, a, da = {}, {}, {}, {}, {}
         for s, sig in self.track.items():

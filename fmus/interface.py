@@ -4,6 +4,7 @@ master's connection table).
 Structured names, axles numbered 1..n from the rear of the train:
 
     wheelset[k].z / .roll / .y / .yaw            motion (m, rad) + _rate, _accel
+    wheelset[k].z_ahead, .z_rate_ahead, ...      motion predicted one step ahead
     wheelset[k].Fz / .Mx / .Fy / .Mz             primary suspension forces (N, N m) + _rate
     axle[k].vertical / .alignment / .cross_level / .gauge
                                                  irregularity at the axle (m) + _rate, _accel
@@ -64,6 +65,12 @@ def base_name(name: str, lanes: int) -> str:
 def motion(k: int, q: str, order: int = 0) -> str:
     suffix = ("", "_rate", "_accel")[order]
     return f"wheelset[{k}].{q}{suffix}"
+
+
+def motion_ahead(k: int, q: str, order: int = 0) -> str:
+    """The structure's prediction of the motion at the end of the coming
+    communication step (for a Jacobi master; docs/ssp.md)."""
+    return f"wheelset[{k}].{q}{'_rate' if order else ''}_ahead"
 
 
 def force(k: int, f: str, order: int = 0) -> str:

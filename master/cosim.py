@@ -9,7 +9,12 @@ Order of one communication step [t, t + H]:
 * Gauss-Seidel: the structure steps with the suspension forces of t
   (extrapolated with their rates), then the vehicle with the wheelset motion
   of t + H (Hermite interpolation inside the step);
-* Jacobi: both step from the values of t (extrapolated), then exchange.
+* Jacobi: both step from the values of t; every output is read right after
+  the steps, before the new inputs are set (as libcosim's fixed-step
+  algorithm does), then the values are exchanged.  The structure publishes
+  its prediction of the wheelset motion at the end of the coming step (a
+  trial step, ``lookahead = 1``), the vehicle integrates towards it
+  (``motion_ahead = 1``).
 
 A lane count is fixed when the FMUs are built; a batch with fewer lanes is
 padded with idle lanes.
@@ -48,10 +53,22 @@ class Link:
     def transfer(self) -> None:
         self.dst.set(self.put, self.src.get(self.get))
 
+    def fetch(self) -> None:
+        """Read the outputs (transfer = fetch, then deliver)."""
+        self.src.get(self.get)
 
-def link(src: FmuUnit, dst: FmuUnit, causality_src="output", causality_dst="input"):
+    def deliver(self) -> None:
+        """Set the inputs to the outputs last fetched."""
+        self.dst.set(self.put, self.get.val)
+
+
+def link(src: FmuUnit, dst: FmuUnit, causality_src="output", causality_dst="input",
+         skip=None):
+    """The Link of every output of src with the name of an input of dst
+    (names containing ``skip`` left out)."""
     outs = set(src.names(causality_src, "Real"))
-    names = [n for n in dst.names(causality_dst, "Real") if n in outs]
+    names = [n for n in dst.names(causality_dst, "Real") if n in outs
+             and not (skip and skip in n)]
     return Link(src, dst, names) if names else None
 
 
@@ -74,10 +91,12 @@ class CosimEngine:
         gs = self.p["cosim"]["ordering"] == "gauss-seidel"
         grav = {nm.lane("gravity", l, L): int(gravity[l]) for l in range(L)}
         common = {"scenario": self.text, "speed_kmh": self.p["train"]["speed_kmh"]}
+        # Jacobi: the vehicle integrates towards the structure's prediction of
+        # the wheelset motion at the end of the step (docs/ssp.md)
         u["vehicle"].set_values({**common, **grav, "dt": self.p["solver"]["dt"],
-                                 "inputs_at_step_end": int(gs)})
+                                 "inputs_at_step_end": int(gs), "motion_ahead": int(not gs)})
         u["structure"].set_values({**common, **grav, "dt": self.p["solver"]["dt"],
-                                   "inputs_at_step_end": 1})
+                                   "inputs_at_step_end": 1, "lookahead": int(not gs)})
         exc = {nm.lane(k, l, L): int(lanes[k][l]) for k in LANE_KEYS for l in range(L)}
         u["excitation"].set_values({**common, **exc})
         return u
@@ -113,7 +132,9 @@ class CosimEngine:
         u = self._open(pad, grav)
         try:
             self.l_exc = link(u["excitation"], u["structure"])
-            self.l_q = link(u["structure"], u["vehicle"])
+            # the predicted motion (wheelset[k].*_ahead) only matters to Jacobi
+            gs = self.p["cosim"]["ordering"] == "gauss-seidel"
+            self.l_q = link(u["structure"], u["vehicle"], skip="_ahead" if gs else None)
             self.l_f = link(u["vehicle"], u["structure"])
             self._channel_blocks(u)
             self._initialize(u)
@@ -136,7 +157,8 @@ class CosimEngine:
                                              if owner[c.name] == kind]))
         self.q_block = self.l_q.get
         base = [nm.base_name(n, self.lanes) for n in self.l_q.names]
-        self.q_disp = np.array([not b.endswith(("_rate", "_accel")) for b in base])
+        self.q_disp = np.array([not b.endswith(("_rate", "_accel", "_rate_ahead"))
+                                for b in base])
 
     def _read_channels(self) -> np.ndarray:
         out = np.empty((len(self.channels), self.lanes))
@@ -166,14 +188,21 @@ class CosimEngine:
                 self.l_q.transfer()
                 self._check(u, t + H)
                 veh.do("doStep", t, H)
+                self.l_f.transfer()
+                if rec.wants(k + 1):
+                    rec.add(k + 1, t + H, self._read_channels())
             else:
+                # as a generic FMI master (libcosim): every output is read
+                # right after the steps, before any new input is set
                 st.do("doStep", t, H)
                 veh.do("doStep", t, H)
-                self.l_q.transfer()
+                self.l_q.fetch()
+                self.l_f.fetch()
                 self._check(u, t + H)
-            self.l_f.transfer()
-            if rec.wants(k + 1):
-                rec.add(k + 1, t + H, self._read_channels())
+                if rec.wants(k + 1):
+                    rec.add(k + 1, t + H, self._read_channels())
+                self.l_q.deliver()
+                self.l_f.deliver()
             if progress is not None:
                 progress(k + 1, n_comm)
         res = rec.result(self.channels, _time.perf_counter() - t0, n_comm * m)

@@ -3,6 +3,7 @@ fmi2GetReal / fmi2SetReal on preallocated arrays, names resolved once."""
 from __future__ import annotations
 
 import ctypes
+import shutil
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,13 +39,18 @@ class FmuUnit:
         self.md = read_model_description(self.path)
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.dir = extract(self.path)
-        self.messages: list = []
-        self._callbacks = self._make_callbacks()
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
-        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu = None
+        try:
+            self.messages: list = []
+            self._callbacks = self._make_callbacks()
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=instance)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
+            self.fmu.setupExperiment(startTime=0.0)
+        except BaseException:
+            self.close()
+            raise
 
     def _make_callbacks(self):
         cb = fmi2CallbackFunctions()
@@ -112,8 +118,19 @@ class FmuUnit:
             raise UnitError(f"{self.instance}: {self.last_message(str(e))}") from None
 
     def close(self) -> None:
+        """Terminate and free the instance, and remove its extraction folder
+        (the unit's Python modules stay loaded).  Calling it again does nothing."""
+        fmu, self.fmu = self.fmu, None
         try:
-            self.fmu.terminate()
-        except Exception:  # noqa: BLE001 - best effort at shutdown
-            pass
-        self.fmu.freeInstance()
+            if fmu is not None and getattr(fmu, "component", None):
+                try:
+                    fmu.terminate()
+                except Exception:  # noqa: BLE001 - best effort at shutdown
+                    pass
+                fmu.freeInstance()  # also unloads the library
+            elif fmu is not None:
+                fmu.freeLibrary()
+        finally:
+            if self.dir:
+                shutil.rmtree(self.dir, ignore_errors=True)
+            self.dir = None

@@ -64,18 +64,10 @@ def make_plan(p: dict, method: str, system: System, channels) -> Plan:
     pem_lanes, bins = ex.pem_plan(p, speed) if method in ("pem", "all") else ([], {})
     n_pairs = len(pem_lanes) // 2
     n_samples = p["mcm"]["n_samples"] if method in ("mcm", "all") else 0
-    a = 0
-    while a < n_pairs:
-        free = cap - (0 if batches else 1)
-        b = min(n_pairs, a + max(1, free // 2))
+    for a, b in _even_chunks(n_pairs, 2, cap, with_mean=True):
         batches.append(Batch("pem", not batches, pem_lanes[2 * a:2 * b], (a, b)))
-        a = b
-    a = 0
-    while a < n_samples:
-        free = cap - (0 if batches else 1)
-        b = min(n_samples, a + max(1, free))
+    for a, b in _even_chunks(n_samples, 1, cap, with_mean=not batches):
         batches.append(Batch("mcm", not batches, samples=(a, b)))
-        a = b
     if not batches:
         batches.append(Batch("mean", True))
     # pair rows of each source, and the common frequency grid of the PSDs
@@ -90,6 +82,24 @@ def make_plan(p: dict, method: str, system: System, channels) -> Plan:
     t_out = np.arange(0, n_steps + 1, every) * dt
     return Plan(batches, [c.name for c in channels], [c.unit for c in channels], t_out,
                 freq, pem_bins, n_pairs, n_samples, system.duration, p["pem"]["kappa"])
+
+
+def _even_chunks(n: int, width: int, cap: int, with_mean: bool) -> list:
+    """Ranges splitting n items of ``width`` lanes into the fewest batches of
+    at most ``cap`` lanes (the first one also carrying the mean lane if
+    ``with_mean``), all of about the same size: every batch costs the same
+    fixed per-step work, so a last batch of a few lanes would cost as much
+    as a full one."""
+    if n == 0:
+        return []
+    extra = int(with_mean)
+    k = -(-(n * width + extra) // cap)  # batches needed
+    while True:
+        size = -(-n // k)
+        if size * width + extra <= cap or size == 1:
+            break
+        k += 1
+    return [(a, min(n, a + size)) for a in range(0, n, size)]
 
 
 # ------------------------------------------------------------------ workers

@@ -19,7 +19,8 @@ What the SSD holds, all generated from the FMUs' modelDescriptions:
   values our master sets at set-up for a gravity run on one lane
   (master.cosim.CosimEngine._open; ``inputs_at_step_end = 0`` for both
   vehicle and structure: a generic master hands values valid at the start of
-  a step), and what our master hands over during initialization, which an
+  a step; the structure's look-ahead and the vehicle's use of it, as for our
+  Jacobi run), and what our master hands over during initialization, which an
   SSP master cannot compute: the vehicle's calculated parameters (axle data,
   suspension Jacobians) as the structure's parameters of the same name, and
   the structure's calculated ``axle[k].x0`` as the excitation's parameters.
@@ -102,9 +103,10 @@ def _scenario(scenario):
 
 
 def setup_values(sc) -> dict:
-    """Parameters our master sets for a gravity run on one lane, per unit
-    (as master.cosim.CosimEngine._open with gravity [1] and the zero lane),
-    except inputs_at_step_end, which is 0 for a generic (Jacobi) master."""
+    """Parameters our master sets for a Jacobi gravity run on one lane, per
+    unit (as master.cosim.CosimEngine._open with gravity [1] and the zero
+    lane), except the structure's inputs_at_step_end, which is 0 for a
+    generic master (our master steps the excitation first)."""
     from models.excitation import LANE_KEYS, lane_table
 
     p = sc.params
@@ -112,9 +114,9 @@ def setup_values(sc) -> dict:
     grav = {nm.lane("gravity", 0, 1): 1}
     lanes = lane_table(1)
     return {"vehicle": {**common, **grav, "dt": float(p["solver"]["dt"]),
-                        "inputs_at_step_end": 0},
+                        "inputs_at_step_end": 0, "motion_ahead": 1},
             "structure": {**common, **grav, "dt": float(p["solver"]["dt"]),
-                          "inputs_at_step_end": 0},
+                          "inputs_at_step_end": 0, "lookahead": 1},
             "excitation": {**common, **{nm.lane(k, 0, 1): int(lanes[k][0])
                                         for k in LANE_KEYS}}}
 
@@ -134,8 +136,7 @@ def handover_values(units: dict, values: dict) -> tuple:
             names = units[kind].names("calculatedParameter")
             return dict(zip(names, (float(x) for x in unit.get_real(names))))
         finally:
-            unit.fmu.freeInstance()
-            shutil.rmtree(unit.dir, ignore_errors=True)
+            unit.close()
 
     def to(dst, calc):
         return {n: v for n, v in calc.items()

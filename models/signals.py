@@ -38,6 +38,12 @@ class Signal:
         else:
             self.cur = (t_start, value, rate, accel)
 
+    def span(self, t0: float, v0, r0, t1: float, v1, r1) -> None:
+        """Both ends of the coming step given (a Signal built with at_end =
+        True): cubic Hermite interpolation between them."""
+        self.prev = (t0, np.array(v0, float), np.array(r0, float))
+        self.cur = (t1, np.array(v1, float), np.array(r1, float), None)
+
     def at(self, t: float):
         """Value and rate at instant t of the current step."""
         if self.at_end:

@@ -27,6 +27,7 @@ import scipy.linalg as sla
 
 from . import coupling, vehicle
 from .monolithic import CoupledSolver, Step
+from .signals import Signal
 
 
 class VehicleStepper:
@@ -183,26 +184,52 @@ class StructureSide:
                 self.Qw @ wd[:n] + self.Qx @ st.V[:nv])
 
     # -- exchange ------------------------------------------------------------
-    def freeze(self, t: float, f, f_rate=None) -> None:
-        """Take the suspension forces f (and rates) received at t, with the
-        wheelset motion of the current state: g = f - Ju q - Jv q'.  Taking
-        the same forces twice at the same instant changes nothing."""
-        key = (t, self.st.t, f.tobytes(), None if f_rate is None else f_rate.tobytes())
-        if key == getattr(self, "_frozen", None):
-            return
-        self._frozen = key
-        q, qd, qdd = self.motion()
+    def g_from(self, f):
+        """The vehicle-state part of the suspension forces f, with the
+        wheelset motion of the current state: g = f - Ju q - Jv q'."""
+        q, qd, _ = self.motion()
+        return f - self.Ju @ q - self.Jv @ qd
+
+    def freeze(self, t: float, f, f_rate=None, motion=None) -> None:
+        """Take the suspension forces f (and rates) received at t, the start
+        of a step, with the wheelset motion of the current state (or the
+        motion ``(q, q', q'')`` the vehicle evaluated them with)."""
+        q, qd, qdd = self.motion() if motion is None else motion
         self.g0 = f - self.Ju @ q - self.Jv @ qd
         self.g_rate = (np.zeros_like(self.g0) if f_rate is None
                        else f_rate - self.Ju @ qd - self.Jv @ qdd)
         self.t_g = t
+        self.st = self._with_g(self.g_at(self.st.t))
+
+    def _with_g(self, g):
+        """The current state with the load for the forces g: at t = 0 (the
+        first forces of the run) also accelerations consistent with them."""
         st = self.st
         if st.t == 0.0 and self.excitation is not None:
-            # the first forces of the run: accelerations consistent with them
-            self.st = self.solver.begin(self.excitation, self.gravity, st.X, st.V,
-                                        self.g_at(0.0))
-        else:
-            st.F = self.solver.load(st.t, st.ops, st.values, self.gravity, self.g_at(st.t))
+            return self.solver.begin(self.excitation, self.gravity, st.X, st.V, g)
+        F = self.solver.load(st.t, st.ops, st.values, self.gravity, g)
+        return Step(st.t, st.X, st.V, st.A, F, st.ops, st.values)
+
+    def predict(self, h: float, excitation, f=None, f_rate=None):
+        """The wheelset motion q, q' at the end of a trial of the coming step
+        of h seconds, with the forces extrapolated as for a real step (f,
+        f_rate: forces just received at the current instant, else the current
+        extrapolation), and q'' there as a vehicle that interpolates the
+        motion over the step towards this prediction sees it (cubic Hermite,
+        models.signals).  Changes nothing."""
+        saved = (self.st, self.g0, self.g_rate, self.t_g)
+        q0, qd0, _ = self.motion()
+        try:
+            if f is not None:
+                self.freeze(self.st.t, f, f_rate)
+            for _ in range(max(1, int(round(h / self.solver.scheme.dt)))):
+                self.step(excitation)
+            q, qd, _ = self.motion()
+        finally:
+            self.st, self.g0, self.g_rate, self.t_g = saved
+        seen = Signal(at_end=True)
+        seen.span(0.0, q0, qd0, h, q, qd)
+        return q, qd, seen.accel_at(h)
 
     # -- initial state ---------------------------------------------------------
     def equilibrium(self, excitation, f=None, f_rate=None) -> None:
@@ -228,10 +255,17 @@ class StructureSide:
         t1 = self.st.t + s.scheme.dt
         self.st = s.advance(self.st, excitation, self.gravity, self.g_at(t1))
 
-    def outputs(self):
-        st = self.st
+    def outputs(self, f=None):
+        """The report channels of the current state, with the forces f just
+        received (None: the extrapolation of the forces the last step used).
+        Changes nothing."""
+        if f is None:
+            st, g = self.st, self.g_at(self.st.t)
+        else:
+            g = self.g_from(f)
+            st = self._with_g(g) if self.st.t == 0.0 else self.st
         return self.solver.outputs(st.t, st.X, st.V, st.A, st.ops, st.values,
-                                   self.gravity, self.g_at(st.t))
+                                   self.gravity, g)
 
     def state(self):
         st = self.st

@@ -133,3 +133,186 @@ def test_vehicle_variant_has_the_same_interface(tmp_path):
                        if v.causality in ("input", "calculatedParameter")
                        or v.name.startswith("wheelset[")}
     assert iface(a) == iface(b)
+
+
+# ---------------------------------------------------------------------- FMI semantics
+def test_scenario_start_value_is_the_scenario_text(small_fmus):
+    """The `scenario` String start value survives XML attribute normalization
+    (newlines written as &#10;): a tool that reads the modelDescription gets
+    the TOML the unit was built from."""
+    import tomllib
+
+    text = to_toml(from_dict(SMALL).params)
+    assert "\n" in text
+    for kind, path in small_fmus.items():
+        var = {v.name: v for v in read_model_description(str(path)).modelVariables}
+        assert var["scenario"].start == text, kind
+        assert tomllib.loads(var["scenario"].start) == tomllib.loads(text), kind
+
+
+def test_excitation_axle_positions_default_to_the_structure_ones(small_fmus):
+    """axle[k].x0 of the excitation unit starts at what the structure unit
+    publishes for the build scenario."""
+    md = {v.name: v for v in read_model_description(str(small_fmus["excitation"])).modelVariables}
+    names = [nm.axle_data(k + 1, "x0") for k in range(4)]
+    st = FmuUnit(small_fmus["structure"], "s")
+    try:
+        st.do("enterInitializationMode")
+        published = st.get_real(names)
+    finally:
+        st.close()
+    assert np.allclose([float(md[n].start) for n in names], published, rtol=1e-15, atol=0)
+
+
+def test_parameters_set_in_initialization_mode_are_honoured(small_fmus):
+    """FMI 2.0 lets a master set fixed parameters in initialization mode; the
+    unit builds its model again (the structure's duration follows the speed)."""
+    def duration(speed, in_init):
+        u = FmuUnit(small_fmus["structure"], "s")
+        try:
+            if not in_init:
+                u.set_values({"speed_kmh": speed})
+            u.do("enterInitializationMode")
+            if in_init:
+                u.get_real(["duration"])
+                u.set_values({"speed_kmh": speed})
+            return u.get_real(["duration"])[0]
+        finally:
+            u.close()
+
+    md = read_model_description(str(small_fmus["structure"]))
+    default = float(next(v.start for v in md.modelVariables if v.name == "speed_kmh"))
+    slow = duration(default / 2, True)
+    assert slow == duration(default / 2, False)
+    assert slow == pytest.approx(2 * duration(default, False), rel=1e-12)
+
+
+def _step_unit(path, reads: bool, values: dict, n=4, h=0.001):
+    """A unit stepped n times with the given Real inputs set before every
+    step (scaled by the step number), outputs read between steps or not;
+    returns every output at the end."""
+    u = FmuUnit(path, "u")
+    try:
+        u.set_values({k: v for k, v in values.items() if not isinstance(v, float)})
+        u.do("enterInitializationMode")
+        u.do("exitInitializationMode")
+        out = u.block(u.names("output", "Real"))
+        ins = {k: v for k, v in values.items() if isinstance(v, float)}
+        blk = u.block(list(ins))
+        for k in range(n):
+            if reads:
+                u.get(out)
+            u.set(blk, np.array(list(ins.values())) * (k + 1))
+            if reads:
+                u.get(out)
+            u.do("doStep", k * h, h)
+        return u.get(out).copy()
+    finally:
+        u.close()
+
+
+@pytest.mark.parametrize("kind", ["vehicle", "structure"])
+def test_reading_outputs_does_not_change_the_trajectory(small_fmus, kind):
+    """Outputs read between steps (before and after new inputs) leave the
+    unit's trajectory as it is without the reads."""
+    if kind == "vehicle":
+        values = {"motion_ahead": 1, nm.motion(1, "z"): 1e-4, nm.motion(2, "z", 1): 1e-3,
+                  nm.motion_ahead(1, "z"): 2e-4, nm.motion(3, "roll", 2): 0.1}
+    else:
+        values = {"lookahead": 1, nm.force(1, "Fz"): 1e3, nm.force(2, "Fz", 1): 1e5,
+                  nm.force(3, "Fy"): 50.0}
+    a = _step_unit(small_fmus[kind], True, values)
+    b = _step_unit(small_fmus[kind], False, values)
+    assert np.array_equal(a, b)
+
+
+def test_vehicle_forces_after_a_step_use_its_extrapolated_inputs(small_fmus):
+    """Read right after a step, before new inputs (start-of-step semantics),
+    the forces carry the wheelset motion the step extrapolated to its end,
+    the same forces as with that motion set explicitly."""
+    h = 0.001
+    q, qd, qdd = 2e-4, -3e-3, 0.5
+    names = [nm.motion(2, "z", o) for o in range(3)]
+    forces = [nm.force(k + 1, f, o) for k in range(4) for f in nm.FORCES for o in range(2)]
+
+    def run(explicit):
+        u = FmuUnit(small_fmus["vehicle"], "v")
+        try:
+            u.do("enterInitializationMode")
+            u.do("exitInitializationMode")
+            blk = u.block(names)
+            u.set(blk, [q, qd, qdd])
+            u.do("doStep", 0.0, h)
+            if explicit:
+                u.set(blk, [q + h * qd + 0.5 * h * h * qdd, qd + h * qdd, qdd])
+            return u.get(u.block(forces)).copy()
+        finally:
+            u.close()
+
+    held, explicit = run(False), run(True)
+    assert np.allclose(held, explicit, rtol=1e-12, atol=1e-9)
+    assert not np.allclose(held[::2], 0.0)
+
+
+def test_vehicle_starts_in_equilibrium_on_the_inputs_at_exit(small_fmus):
+    """The vehicle's initial state is the equilibrium on the wheelset motion
+    present at fmi2ExitInitializationMode, whatever it was given before."""
+    z = nm.motion(1, "z")
+    out = [nm.force(k + 1, "Fz") for k in range(4)] + ["motor_bogie_vertical_acc"]
+
+    def run(first):
+        u = FmuUnit(small_fmus["vehicle"], "v")
+        try:
+            u.do("enterInitializationMode")
+            blk = u.block([z])
+            if first is not None:
+                u.set(blk, [first])
+                u.get(u.block(out))  # a static iteration read
+            u.set(blk, [-1e-3])
+            u.do("exitInitializationMode")
+            return u.get(u.block(out)).copy()
+        finally:
+            u.close()
+
+    assert np.allclose(run(5e-3), run(None), rtol=1e-12, atol=1e-12)
+
+
+def test_closing_a_unit_removes_its_extraction_folder(small_fmus):
+    import os
+
+    u = FmuUnit(small_fmus["excitation"], "e")
+    folder = u.dir
+    assert os.path.isdir(folder)
+    u.close()
+    assert not os.path.exists(folder)
+    u.close()  # twice is harmless
+
+
+@pytest.mark.parametrize("lookahead", [0, 1])
+def test_structure_predicts_the_motion_one_step_ahead(small_fmus, lookahead):
+    """wheelset[k].*_ahead: with lookahead = 1 the motion a trial of the
+    coming step reaches (the step itself reaches it when the inputs do not
+    change), with 0 the Taylor extrapolation of the motion."""
+    h = 0.001
+    q = [nm.motion(k + 1, m, o) for k in range(4) for m in nm.MOTION for o in range(3)]
+    ahead = [nm.motion_ahead(k + 1, m, o) for k in range(4) for m in nm.MOTION
+             for o in range(2)]
+    u = FmuUnit(small_fmus["structure"], "s")
+    try:
+        u.set_values({"lookahead": lookahead})
+        u.do("enterInitializationMode")
+        u.set(u.block([nm.force(1, "Fz"), nm.force(2, "Fz", 1)]), [2e3, 1e5])
+        u.do("exitInitializationMode")
+        now = u.get(u.block(q)).reshape(4, 4, 3).copy()
+        pred = u.get(u.block(ahead)).reshape(4, 4, 2).copy()
+        u.do("doStep", 0.0, h)
+        after = u.get(u.block(q)).reshape(4, 4, 3).copy()
+    finally:
+        u.close()
+    if lookahead:
+        assert np.allclose(pred, after[..., :2], rtol=1e-12, atol=1e-15)
+    else:
+        taylor = np.stack([now[..., 0] + h * now[..., 1] + 0.5 * h * h * now[..., 2],
+                           now[..., 1] + h * now[..., 2]], axis=-1)
+        assert np.allclose(pred, taylor, rtol=1e-12, atol=1e-15)
+    assert not np.allclose(pred[..., 0], now[..., 0])

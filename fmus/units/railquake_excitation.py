@@ -8,13 +8,17 @@ vertical ground accelerations with their rates (models.excitation).
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from fmus import interface as nm
 from fmus.base import C, V, VectorSlave
 from fmus.common import scenario_params
 from models import excitation as ex
+from models.contact import Contacts
 from models.parameters import SOURCES
+from models.track_bridge import make_layout
 from models.train import build_train
 
 class ExcitationGenerator(VectorSlave):
@@ -46,8 +50,9 @@ class ExcitationGenerator(VectorSlave):
                                                    start=0, description=d)
                                       for l in range(L)])
                        for key, d in doc.items()}
+        x0 = _axle_positions(p0, train)
         self.i_x0 = np.array([self.real(nm.axle_data(k + 1, "x0"), C.parameter, V.fixed,
-                                        unit="m", start=float(k),
+                                        unit="m", start=float(x0[k]),
                                         description="axle position along the track at t = 0")
                               for k in range(self.n_axles)])
         n = self.n_axles
@@ -92,3 +97,11 @@ class ExcitationGenerator(VectorSlave):
 
     def restore_extra_state(self, extra):
         self.t = extra if extra is not None else 0.0
+
+
+def _axle_positions(p, train) -> np.ndarray:
+    """The axles' positions at t = 0 that the structure unit publishes
+    (``axle[k].x0``) for the build scenario: the contact geometry on the
+    track layout, without building the structure."""
+    track = SimpleNamespace(layout=make_layout(p, train.axle_span))
+    return Contacts(track, train.axles(), p["train"]["front_gap"]).x0

@@ -6,7 +6,8 @@ factorization per step (models.steppers.StructureSide).
 
 Inputs: the primary suspension forces on every wheelset (with rates), the
 irregularities at every axle and the ground acceleration.  Outputs: the
-motion of every wheelset and the structure report channels.  Parameters
+motion of every wheelset, its prediction one communication step ahead
+(``lookahead``), and the structure report channels.  Parameters
 from the vehicle unit (axle layout, unsprung masses, loads, creep data,
 suspension Jacobians) arrive at initialization; the initial positions of the
 axles are published for the excitation unit.
@@ -52,6 +53,12 @@ class SlabTrackBridge(VectorSlave):
         self.integer("inputs_at_step_end", C.parameter, start=0,
                      description="1: excitation inputs set before a step hold at its end "
                      "(the master stepped the excitation first), 0: at its start")
+        self.integer("lookahead", C.parameter, start=0,
+                     description="1 (for a Jacobi master, with the vehicle's "
+                     "motion_ahead = 1): the wheelset[k].*_ahead outputs come from a trial "
+                     "of the coming communication step, and the forces received at the "
+                     "start of a step are taken as evaluated with that prediction; 0: the "
+                     "outputs are the Taylor extrapolation of the motion")
         self.i_gravity = np.array([self.integer(nm.lane("gravity", l, L), C.parameter,
                                                 start=1, description="1: lane includes "
                                                 "gravity (mean value / sample)")
@@ -90,10 +97,14 @@ class SlabTrackBridge(VectorSlave):
         self.i_q = [self.lane_block([nm.motion(k + 1, q, o) for k in range(n)
                                      for q in nm.MOTION], causality=C.output)
                     for o in range(3)]
+        self.i_qa = [self.lane_block([nm.motion_ahead(k + 1, q, o) for k in range(n)
+                                      for q in nm.MOTION], causality=C.output)
+                     for o in range(2)]
         ssys_channels = _channel_list(p0, train)
         self.i_ch = self.lane_block([c.name for c in ssys_channels], causality=C.output)
         self._units(ssys_channels)
         self.output_group(np.concatenate([b.ravel() for b in self.i_q]), self._motion_out)
+        self.output_group(np.concatenate([b.ravel() for b in self.i_qa]), self._ahead_out)
         self.output_group(self.i_ch, self._channels_out)
         self.finish_declarations()
         self.side = None
@@ -111,6 +122,8 @@ class SlabTrackBridge(VectorSlave):
                     for l in range(self.lanes):
                         self._decl["real"][self.i_f[o][4 * k + m, l]].unit = \
                             nm.rate_unit(nm.FORCE_UNITS[m], o)
+                        self._decl["real"][self.i_qa[o][4 * k + m, l]].unit = \
+                            nm.rate_unit(nm.MOTION_UNITS[m], o)
         for c, ch in enumerate(channels):
             for l in range(self.lanes):
                 self._decl["real"][self.i_ch[c, l]].unit = ch.unit.replace("^", "")
@@ -135,6 +148,8 @@ class SlabTrackBridge(VectorSlave):
         self._r[self.i_x0] = self.ssys.contacts.x0
         self._r[self.idx("duration")] = self.ssys.duration
         self.p = p
+        self.lookahead = bool(self._i[self.idx("lookahead")])
+        self.h = p["cosim"]["step"]  # the communication step (the last one taken)
         self._eq_done = False
 
     def _read_excitation(self, t, h=0.0, first=False):
@@ -158,19 +173,48 @@ class SlabTrackBridge(VectorSlave):
             q, qd = side.static_motion()
             self._r[self.i_q[0]] = q
             self._r[self.i_q[1]] = qd
-            self._r[self.i_q[2]] = 0.0
+            # the accelerations the run starts with (a master that hands
+            # these values over last gives the vehicle the same as at t = 0)
+            self._r[self.i_q[2]] = side.motion()[2]
             return
         for o, v in enumerate(side.motion()):
             self._r[self.i_q[o]] = v
 
+    def _predict(self, forces=None) -> None:
+        """lookahead = 1: the wheelset motion at the end of the coming
+        communication step, from a trial of that step (made when the current
+        instant is reached, so reading it changes nothing).  A vehicle with
+        motion_ahead = 1 integrates towards it and, read before new inputs are
+        set (a Jacobi master), evaluates its forces with it: the structure
+        takes the forces it receives then with that motion."""
+        if self.lookahead:
+            f, fr = forces if forces is not None else (None, None)
+            self._ahead[_instant(self.t + self.h)] = self.side.predict(
+                self.h, self.exc.extrapolated(), f, fr)
+
+    def _ahead_out(self):
+        """The wheelset motion at the end of the coming communication step:
+        the structure's prediction (lookahead = 1) or the Taylor extrapolation
+        of the motion."""
+        h = self.h
+        if self._phase == "running" and self.lookahead:
+            q, qd, _ = self._ahead[_instant(self.t + h)]
+        else:
+            self.compute_group(self._motion_out)
+            q, qd, qdd = (self._r[b] for b in self.i_q)
+            q, qd = q + h * qd + 0.5 * h * h * qdd, qd + h * qdd
+        self._r[self.i_qa[0]] = q
+        self._r[self.i_qa[1]] = qd
+
     def _channels_out(self):
-        """The channels at the current instant with the forces just received
-        (the vertical wheel-rail force feeds them through)."""
+        """The channels at the current instant (the vertical wheel-rail force
+        feeds the suspension forces through): with the forces received since
+        the last step, or, if none was set (a master that reads outputs before
+        it sets the new inputs), with the forces the step used at its end."""
         if self._phase != "running":
             return
-        f, fr = self._forces()
-        self.side.freeze(self.t, f, fr)
-        self._r[self.i_ch] = self.side.outputs()
+        f = self._forces()[0] if self.inputs_fresh else None
+        self._r[self.i_ch] = self.side.outputs(f)
 
     def initial_state(self):
         self._read_excitation(0.0, first=True)
@@ -182,7 +226,8 @@ class SlabTrackBridge(VectorSlave):
         self.side.excitation = self.exc
         self.side.st = self.side.solver.begin(self.exc, self.gravity, X, V, self.side.g0)
         self.t = 0.0
-        self._frozen_at = None
+        self._ahead = {}
+        self._predict(self._forces() if self.inputs_set else None)
 
     def advance(self, t, h):
         side = self.side
@@ -191,24 +236,37 @@ class SlabTrackBridge(VectorSlave):
         if m < 1 or abs(m * dt - h) > 1e-9 * max(h, 1e-12):
             raise ValueError(f"communication step {h} s is not a multiple of dt = {dt} s")
         f, fr = self._forces()
-        side.freeze(t, f, fr)  # the forces received at the start of the step
+        # the forces received at the start of the step, with the motion the
+        # vehicle evaluated them with (lookahead: the prediction it was given)
+        seen = self._ahead.pop(_instant(t), None) if self.lookahead else None
+        self._ahead = {k: v for k, v in self._ahead.items() if k > _instant(t)}
+        side.freeze(t, f, fr, seen)
         self._read_excitation(t, h)
         for _ in range(m):
             side.step(self.exc)
+        self.h = h
         if not np.isfinite(side.st.X).all():
             raise FloatingPointError(f"structure state became non-finite at t = {t + h:.4f} s")
         self.t = t + h
+        self._predict()
 
     def extra_state(self):
         if self.side is None or self.side.st is None:
             return None
-        return (self.side.state(), self.exc.state(), getattr(self, "t", 0.0))
+        return (self.side.state(), self.exc.state(), getattr(self, "t", 0.0), self.h,
+                dict(getattr(self, "_ahead", {})))
 
     def restore_extra_state(self, extra):
         if extra is not None:
             self.exc.restore(extra[1])
             self.side.restore(extra[0], self.exc)
-            self.t = extra[2]
+            self.t, self.h = extra[2:4]
+            self._ahead = dict(extra[4])
+
+
+def _instant(t: float) -> int:
+    """A communication point as a key (nanoseconds)."""
+    return int(round(t * 1e9))
 
 
 def _axle_defaults(train) -> dict:

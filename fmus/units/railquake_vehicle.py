@@ -2,8 +2,10 @@
 their suspensions, models.vehicle.sprung_port) for N lanes in lock-step.
 
 Inputs: the motion of every wheelset (z, roll, y, yaw with rates and
-accelerations); outputs: the primary suspension forces on every wheelset
-(with rates) and the vehicle report channels.  Published at initialization
+accelerations) and the structure's prediction of it one communication step
+ahead (used with ``motion_ahead = 1``, for a Jacobi master); outputs: the
+primary suspension forces on every wheelset (with rates) and the vehicle
+report channels.  Published at initialization
 (calculated parameters): the axle layout, the unsprung masses, static loads
 and creep data the structure unit carries, and the suspension's Jacobians
 with respect to the wheelset motion.
@@ -44,6 +46,10 @@ class TrainVehicle(VectorSlave):
         self.integer("inputs_at_step_end", C.parameter, start=0,
                      description="1: inputs set before a step hold at its end (Gauss-Seidel "
                      "master), 0: at its start (Jacobi, any FMI master)")
+        self.integer("motion_ahead", C.parameter, start=0,
+                     description="with inputs_at_step_end = 0: 1 the wheelset motion over "
+                     "a step runs to the structure's wheelset[k].*_ahead inputs (Hermite), "
+                     "0 it is extrapolated from q, q', q'' (Taylor)")
         self.i_gravity = np.array([self.integer(nm.lane("gravity", l, L), C.parameter,
                                                 start=1, description="1: lane includes "
                                                 "gravity (mean value / sample)")
@@ -62,6 +68,9 @@ class TrainVehicle(VectorSlave):
         self.i_q = [self.lane_block([nm.motion(k + 1, q, o) for k in range(self.n_axles)
                                      for q in nm.MOTION], causality=C.input,
                                     unit=None, start=0.0) for o in range(3)]
+        self.i_qa = [self.lane_block([nm.motion_ahead(k + 1, q, o) for k in range(self.n_axles)
+                                      for q in nm.MOTION], causality=C.input,
+                                     unit=None, start=0.0) for o in range(2)]
         self.i_f = [self.lane_block([nm.force(k + 1, f, o) for k in range(self.n_axles)
                                      for f in nm.FORCES], causality=C.output, start=0.0)
                     for o in range(2)]
@@ -88,6 +97,8 @@ class TrainVehicle(VectorSlave):
                     u = nm.rate_unit(nm.MOTION_UNITS[m], o)
                     for l in range(self.lanes):
                         self._decl["real"][self.i_q[o][4 * k + m, l]].unit = u
+                        if o < 2:
+                            self._decl["real"][self.i_qa[o][4 * k + m, l]].unit = u
         for o in range(2):
             for k in range(self.n_axles):
                 for m in range(4):
@@ -114,9 +125,10 @@ class TrainVehicle(VectorSlave):
         self.stepper = VehicleStepper(self.port, make_scheme(p), self.lanes)
         self.gravity = self._i[self.i_gravity].astype(float)
         self.at_end = bool(self._i[self.idx("inputs_at_step_end")])
-        self.signal = Signal(self.at_end)
+        self.ahead = bool(self._i[self.idx("motion_ahead")]) and not self.at_end
+        self.signal = Signal(self.at_end or self.ahead)
         self._publish(train)
-        self._needs_equilibrium = True  # until the master's static iteration ran
+        self._started = False
 
     def _publish(self, train) -> None:
         ax = train.axles()
@@ -134,16 +146,27 @@ class TrainVehicle(VectorSlave):
     def _inputs(self):
         return [self._r[self.i_q[o]] for o in range(3)]
 
+    def _inputs_now(self):
+        """The wheelset motion at the current instant: the inputs as set, or,
+        if none was set since the last step and they belong to its start
+        (inputs_at_step_end = 0), their extrapolation over the step, the
+        motion the step itself used."""
+        if self.inputs_fresh or self.at_end or not self._started:
+            return self._inputs()
+        q, qd = self.signal.at(self.t)
+        return q, qd, self.signal.accel_at(self.t)
+
     def _forces_out(self):
-        q, qd, qdd = self._inputs()
         st = self.stepper
         if self._phase == "initialization":
             # static iteration with the structure: equilibrium on the given
-            # static rails, forces without damping terms
+            # static rails, forces without damping terms (the state is solved
+            # again on the inputs present at fmi2ExitInitializationMode)
+            q, qd, _ = self._inputs()
             st.equilibrium(q, qd, self.gravity)
-            self._needs_equilibrium = False
             f, fr = st.static_forces(q, qd)
         else:
+            q, qd, qdd = self._inputs_now()
             # the rate that carries the structure's linear extrapolation of
             # the forces to the vehicle's own prediction for the next step
             f = st.forces(q, qd)
@@ -156,16 +179,16 @@ class TrainVehicle(VectorSlave):
 
     def initial_state(self):
         self.t = 0.0
-        if not self._needs_equilibrium:
+        if self.inputs_set:
             self._start()
-        # else a master without a static iteration (e.g. an SSP master): the
-        # equilibrium is taken on the first inputs received, at the first step
+        # else a master that set no input before the run (fmpy's SSP master):
+        # the equilibrium is taken on the first inputs received, at the first step
 
     def _start(self):
+        """Equilibrium on the inputs present (the static rails the master's
+        static iteration ended with), accelerations from them."""
         q, qd, qdd = self._inputs()
-        if self._needs_equilibrium:
-            self.stepper.equilibrium(q, qd, self.gravity)
-            self._needs_equilibrium = False
+        self.stepper.equilibrium(q, qd, self.gravity)
         self.stepper.start(q, qd)
         self.signal.start(0.0, q, qd, qdd)
         self._started = True
@@ -175,10 +198,13 @@ class TrainVehicle(VectorSlave):
         m = int(round(h / dt))
         if m < 1 or abs(m * dt - h) > 1e-9 * max(h, 1e-12):
             raise ValueError(f"communication step {h} s is not a multiple of dt = {dt} s")
-        if not getattr(self, "_started", False):
+        if not self._started:
             self._start()
         q, qd, qdd = self._inputs()
-        self.signal.update(t, q, qd, qdd, h=h)
+        if self.ahead:
+            self.signal.span(t, q, qd, t + h, *(self._r[b] for b in self.i_qa))
+        else:
+            self.signal.update(t, q, qd, qdd, h=h)
         st = self.stepper
         for j in range(m):
             ta, tb = t + j * dt, t + (j + 1) * dt
@@ -193,10 +219,10 @@ class TrainVehicle(VectorSlave):
         if self.stepper is None:
             return None
         return (self.stepper.state(), self.signal.state(), getattr(self, "t", 0.0),
-                self._needs_equilibrium, getattr(self, "_started", False))
+                self._started)
 
     def restore_extra_state(self, extra):
         if extra is not None:
             self.stepper.restore(extra[0])
             self.signal.restore(extra[1])
-            self.t, self._needs_equilibrium, self._started = extra[2:]
+            self.t, self._started = extra[2:]
