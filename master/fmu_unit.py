@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import ctypes
 import shutil
+import zipfile
 from dataclasses import dataclass
+from xml.etree.ElementTree import iterparse
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import extract
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
                        fmi2ValueReference)
@@ -33,18 +35,57 @@ class Block:
         self.p_val = self.val.ctypes.data_as(_P_R)
 
 
+@dataclass(frozen=True, slots=True)
+class Variable:
+    """What the master needs of a ScalarVariable (fmpy's attribute names)."""
+
+    name: str
+    valueReference: int
+    type: str  # Real, Integer, Boolean, String
+    causality: str
+    start: str | None  # as written in the XML (fmpy gives a string too)
+
+
+_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+
+
+def read_variables(path) -> tuple:
+    """(guid, modelIdentifier, [Variable]) of an FMU's modelDescription.
+
+    A streaming parse: fmpy's read_model_description builds and validates a
+    full object model, about 3.5 kB per variable (a structure unit with
+    201 lanes has 262 654 variables: 0.9 GB), where the master needs four
+    attributes.  The units' conformance is checked with fmpy's reader in
+    tests/test_fmus.py."""
+    out, guid, ident = [], None, None
+    with zipfile.ZipFile(path) as z, z.open("modelDescription.xml") as f:
+        for event, el in iterparse(f, events=("start", "end")):
+            if event == "start":
+                if el.tag == "fmiModelDescription":
+                    guid = el.get("guid")
+                elif el.tag == "CoSimulation":
+                    ident = el.get("modelIdentifier")
+            elif el.tag == "ScalarVariable":
+                typ = next(c for c in el if c.tag in _TYPES)
+                out.append(Variable(el.get("name"), int(el.get("valueReference")), typ.tag,
+                                    el.get("causality", "local"), typ.get("start")))
+                el.clear()
+    if guid is None or ident is None:
+        raise ValueError(f"{path}: not an FMI 2.0 co-simulation FMU")
+    return guid, ident, out
+
+
 class FmuUnit:
     def __init__(self, path, instance: str):
         self.path, self.instance = str(path), instance
-        self.md = read_model_description(self.path)
-        self.vars = {v.name: v for v in self.md.modelVariables}
+        guid, ident, self.variables = read_variables(self.path)
+        self.vars = {v.name: v for v in self.variables}
         self.dir = extract(self.path)
         self.fmu = None
         try:
             self.messages: list = []
             self._callbacks = self._make_callbacks()
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+            self.fmu = FMU2Slave(guid=guid, unzipDirectory=self.dir, modelIdentifier=ident,
                                  instanceName=instance)
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
             self.fmu.setupExperiment(startTime=0.0)
@@ -71,7 +112,7 @@ class FmuUnit:
 
     # ---------------------------------------------------------------- names
     def names(self, causality=None, kind=None) -> list:
-        return [v.name for v in self.md.modelVariables
+        return [v.name for v in self.variables
                 if (causality is None or v.causality == causality)
                 and (kind is None or v.type == kind)]
 

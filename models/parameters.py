@@ -301,8 +301,10 @@ DEFAULTS: dict[str, dict[str, Param]] = {
         "seed": P(20150511, "-", "root seed of the sample generator", "-", lo=0),
     },
     "run": {
-        "lanes": P(64, "-", "realizations advanced together in one batch", "-", lo=1,
-                   hi=100000),
+        "lanes": P(201, "-", "realizations advanced together in one batch (the first "
+                   "also carries the mean lane); about 200 keeps the per-step fixed work "
+                   "near 20 % of a paper-case batch, 2.1 GB peak per process",
+                   "docs/performance.md", lo=1, hi=100000),
         "output_every": P(10, "-", "store every n-th time step (a multiple of "
                           "cosim.step / solver.dt)", "-", lo=1),
     },

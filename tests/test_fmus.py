@@ -41,6 +41,19 @@ def test_runs_alone_with_defaults(small_fmus, kind):
         assert np.isfinite(res[name]).all(), name
 
 
+@pytest.mark.parametrize("kind", ["vehicle", "structure", "excitation"])
+def test_master_reads_the_variables_fmpy_reads(lane_fmus, kind):
+    """The master's streaming reader (master.fmu_unit.read_variables) gives
+    the names, value references, types and causalities of fmpy's."""
+    from master.fmu_unit import read_variables
+
+    md = read_model_description(str(lane_fmus[kind]))
+    guid, ident, got = read_variables(lane_fmus[kind])
+    assert (guid, ident) == (md.guid, md.coSimulation.modelIdentifier)
+    assert [(v.name, v.valueReference, v.type, v.causality, v.start) for v in got] == \
+        [(v.name, v.valueReference, v.type, v.causality, v.start) for v in md.modelVariables]
+
+
 def test_interface_names_units_and_causality(small_fmus):
     md = {k: read_model_description(str(p)) for k, p in small_fmus.items()}
     var = {k: {v.name: v for v in m.modelVariables} for k, m in md.items()}

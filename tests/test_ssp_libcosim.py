@@ -9,8 +9,10 @@ right after fmi2DoStep, before it sets the new inputs.  Our master with
 ``cosim.ordering = "jacobi"`` runs the same algorithm on the same units, so
 the two must agree: every report channel within 1 % of its peak (measured:
 a few thousandths of a percent, from libcosim's shorter initialization).
-The comparison with our default Gauss-Seidel run is informative only; its
-deviations are printed (``pytest -rP``) and recorded as test properties.
+Against our default Gauss-Seidel run (the issue's comparison) the
+difference is that of the coupling schemes, held to the same 1 % (measured:
+0.24 %).  Both tables are printed (``pytest -rP``) and recorded as test
+properties.
 """
 from __future__ import annotations
 
@@ -331,14 +333,17 @@ def test_libcosim_agrees_with_our_jacobi_master(libcosim_run, master_runs, recor
     assert not bad, f"{len(bad)} channels beyond {TOLERANCE:.0%}: {bad}"
 
 
-def test_libcosim_against_our_default_gauss_seidel_run(libcosim_run, master_runs,
-                                                       record_property):
-    """Informative: libcosim against our master with the scenario's own
-    ordering (Gauss-Seidel).  The difference is that of the two coupling
-    schemes (docs/ssp.md, docs/coupling.md); it is printed and recorded, not
-    asserted."""
+def test_libcosim_reproduces_our_default_gauss_seidel_run(libcosim_run, master_runs,
+                                                          record_property):
+    """The issue's comparison: libcosim against our master with the
+    scenario's own ordering (Gauss-Seidel), every report channel within 1 %
+    of its peak.  What differs is the coupling scheme (Jacobi with the
+    structure's look-ahead against Gauss-Seidel; docs/ssp.md): measured at
+    most 0.24 %, without the look-ahead 44 %."""
     dev = deviations(libcosim_run, master_runs("scenario"))
     print("libcosim vs our master, Gauss-Seidel: max |difference| / peak\n" + _table(dev))
     for n, d in dev.items():
         record_property(f"gauss_seidel.{n}", f"{d:.6%}")
-    assert all(np.isfinite(d) for d in dev.values())
+    bad = {n: f"{d:.2%}" for n, d in sorted(dev.items(), key=lambda kv: -kv[1])
+           if d > TOLERANCE}
+    assert not bad, f"{len(bad)} channels beyond {TOLERANCE:.0%}: {bad}"
