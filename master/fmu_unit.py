@@ -54,7 +54,7 @@ def read_variables(path) -> tuple:
 
     A streaming parse: fmpy's read_model_description builds and validates a
     full object model, about 3.5 kB per variable (a structure unit with
-    201 lanes has 262 654 variables: 0.9 GB), where the master needs four
+    201 lanes has 262 654 variables: 0.9 GB), where the master needs five
     attributes.  The units' conformance is checked with fmpy's reader in
     tests/test_fmus.py."""
     out, guid, ident = [], None, None
