@@ -50,13 +50,20 @@ def worst_errors(ref, res):
     return mv, sdv
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def study_base(doc: str) -> dict:
+    """The study's scenario parameters from the command line: a scenario
+    with few PEM frequencies per source (shared with bench/dt_study.py)."""
+    ap = argparse.ArgumentParser(description=doc)
     ap.add_argument("--scenario", default="scenarios/quick.toml")
     ap.add_argument("--frequencies", type=int, default=3)
     args = ap.parse_args()
     base = load(args.scenario).params
     base["pem"]["n_irregularity"] = base["pem"]["n_seismic"] = args.frequencies
+    return base
+
+
+def main() -> None:
+    base = study_base(__doc__.splitlines()[0])
     rows = []
     refs = {}
 

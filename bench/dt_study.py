@@ -8,7 +8,6 @@ Prints a markdown table.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -17,8 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import master  # noqa: E402,F401  (BLAS threads)
-from coupling_study import lanes_for, worst_errors  # noqa: E402
-from master.scenario import load  # noqa: E402
+from coupling_study import lanes_for, study_base, worst_errors  # noqa: E402
 from models.monolithic import Monolithic  # noqa: E402
 from models.system import System  # noqa: E402
 
@@ -35,12 +33,7 @@ def run(base, scheme, dt):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--scenario", default="scenarios/quick.toml")
-    ap.add_argument("--frequencies", type=int, default=3)
-    args = ap.parse_args()
-    base = load(args.scenario).params
-    base["pem"]["n_irregularity"] = base["pem"]["n_seismic"] = args.frequencies
+    base = study_base(__doc__.splitlines()[0])
     ref, _ = run(base, "newmark", 2.5e-4)
     rows = []
     for scheme in ("newmark", "wilson"):

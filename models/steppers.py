@@ -184,18 +184,20 @@ class StructureSide:
                 self.Qw @ wd[:n] + self.Qx @ st.V[:nv])
 
     # -- exchange ------------------------------------------------------------
-    def g_from(self, f):
+    def g_from(self, f, motion=None):
         """The vehicle-state part of the suspension forces f, with the
-        wheelset motion of the current state: g = f - Ju q - Jv q'."""
-        q, qd, _ = self.motion()
+        wheelset motion of the current state (or ``motion``):
+        g = f - Ju q - Jv q'."""
+        q, qd, _ = self.motion() if motion is None else motion
         return f - self.Ju @ q - self.Jv @ qd
 
     def freeze(self, t: float, f, f_rate=None, motion=None) -> None:
         """Take the suspension forces f (and rates) received at t, the start
         of a step, with the wheelset motion of the current state (or the
         motion ``(q, q', q'')`` the vehicle evaluated them with)."""
-        q, qd, qdd = self.motion() if motion is None else motion
-        self.g0 = f - self.Ju @ q - self.Jv @ qd
+        motion = self.motion() if motion is None else motion
+        self.g0 = self.g_from(f, motion)
+        _, qd, qdd = motion
         self.g_rate = (np.zeros_like(self.g0) if f_rate is None
                        else f_rate - self.Ju @ qd - self.Jv @ qdd)
         self.t_g = t
