@@ -138,3 +138,26 @@ def integrate(M, C, K, force, dt, n_steps, name="newmark", theta=1.4, record=Non
         if record is not None:
             record(n + 1, t1, u, v, a)
     return u, v, a
+
+
+# libcosim (tests/test_ssp_libcosim.py) can abort the interpreter at exit, after
+# every test has finished, with glibc's "corrupted double-linked list" while its
+# native objects and the Python FMUs it loaded are torn down (seen here
+# intermittently; docs/ssp.md).  When libcosimpy was loaded, leave the process
+# with pytest's own exit status once pytest has reported, instead of running
+# the interpreter's teardown.
+_EXIT = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT["status"] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    if "libcosimpy" in sys.modules and "status" in _EXIT:
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT["status"])
