@@ -11,6 +11,7 @@ engine is refused by ``--resume``.
 from __future__ import annotations
 
 import hashlib
+import re
 import os
 from pathlib import Path
 
@@ -23,11 +24,27 @@ VERSION = "0.2.0"  # 0.2: analysis window, safety, validity
 
 
 def run_key(scenario_text: str, method: str, engine: str) -> str:
+    """The identity of a run: what it computes, not where (``run.dask`` is
+    left out, so a run started on the local pool resumes on a cluster)."""
     h = hashlib.sha256()
-    for part in (scenario_text, method, engine, VERSION):
+    for part in (without_dask(scenario_text), method, engine, VERSION):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()
+
+
+def without_dask(text: str) -> str:
+    """The scenario text without its ``dask`` key of [run] (or ``run.dask``)."""
+    out, table = [], ""
+    for line in text.splitlines(keepends=True):
+        head = re.match(r"\s*\[\s*([^\]]+?)\s*\]", line)
+        if head:
+            table = head.group(1)
+        if (table == "run" and re.match(r"\s*dask\s*=", line)) or \
+                (not table and re.match(r"\s*run\s*\.\s*dask\s*=", line)):
+            continue
+        out.append(line)
+    return "".join(out)
 
 
 class OutputError(ValueError):

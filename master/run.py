@@ -253,6 +253,7 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     batches run there (master.dask_pool)."""
     out = Path(out)
     p = sc.params
+    dask = dask or p["run"]["dask"] or None  # --dask overrides [run] dask
     plan = make_plan(p, method, outline(p), engine)
     check_out(out)
     with OutputLock(out):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -318,6 +319,10 @@ DEFAULTS: dict[str, dict[str, Param]] = {
                    "docs/performance.md", lo=1, hi=100000),
         "output_every": P(10, "-", "store every n-th time step (a multiple of "
                           "cosim.step / solver.dt)", "-", lo=1),
+        "dask": P("", "-", "address of a running Dask scheduler (tcp://host:8786) to run "
+                  "the batches on; empty: the local process pool.  The --dask option "
+                  "overrides it; it is not part of the run's identity (resume works "
+                  "across local and cluster runs)", "docs/distributed.md"),
         "run_in": P(0.5, "s", "run-in after the irregularity fade-in before the analysis "
                     "window opens (statistics from fade_in + run_in; models/analysis.py)",
                     "A22", lo=0.0),
@@ -433,6 +438,10 @@ def _cross_checks(p: dict) -> None:
     if k and not 1 <= k <= n - 1:
         raise ParameterError(f"bridge.report_span = {k} must be between 1 and {n - 1} "
                             "(its right support must be a pier)")
+    dask = p["run"]["dask"]
+    if dask and not re.fullmatch(r"[a-z][a-z0-9+]*://\S+", dask):
+        raise ParameterError(f"run.dask = {dask!r} must be a scheduler address like "
+                             "tcp://host:8786, or empty for the local process pool")
     if p["solver"]["dt"] > p["cosim"]["step"] + 1e-15:
         raise ParameterError("solver.dt must not exceed cosim.step")
     ratio = p["cosim"]["step"] / p["solver"]["dt"]

@@ -104,3 +104,47 @@ def test_a_killed_worker_loses_nothing(cluster, local, tmp_path, monkeypatch):
             dask=cluster.scheduler_address)
     assert killed, "no worker was busy when the first batch came back"
     same(datasets(out), local)
+
+
+def test_run_dask_key_sends_the_batches_and_keeps_the_run_identity(cluster, local, tmp_path,
+                                                                    monkeypatch):
+    """``[run] dask`` in the scenario does what --dask does, and a run
+    started on the local pool resumes on the cluster: where a run goes is
+    not part of its identity (results.run_key)."""
+    from railquake.master import run as run_mod
+
+    text = TINY.read_text()
+    here = tmp_path / "case.toml"
+    here.write_text(text)
+    there = tmp_path / "there" / "case.toml"  # same name: the results' scenario name
+    there.parent.mkdir()
+    there.write_text(text.replace("[run]\n", f'[run]\ndask = "{cluster.scheduler_address}"\n'))
+    assert load(there).params["run"]["dask"] == cluster.scheduler_address
+    assert results_mod.run_key(load(here).text, "all", "monolithic") == \
+        results_mod.run_key(load(there).text, "all", "monolithic")
+
+    out = tmp_path / "moved.h5"
+    real = results_mod.ResultsFile.write
+
+    def write_once_then_stop(self, index, res):
+        real(self, index, res)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(results_mod.ResultsFile, "write", write_once_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        execute(load(here), "all", "monolithic", out, workers=1, progress=False)
+    monkeypatch.setattr(results_mod.ResultsFile, "write", real)
+
+    def no_local_pool(*a, **k):
+        raise AssertionError("[run] dask is set: the local pool must not run")
+
+    monkeypatch.setattr(run_mod, "_run_pool", no_local_pool)
+    execute(load(there), "all", "monolithic", out, resume=True, progress=False)
+    same(datasets(out), local)
+
+
+def test_a_bad_run_dask_address_is_one_line(tmp_path):
+    from railquake.models.parameters import ParameterError, resolve
+
+    with pytest.raises(ParameterError, match=r"run\.dask"):
+        resolve({"run": {"dask": "localhost 8786"}})
