@@ -21,7 +21,8 @@ SKIP_ATTRS = {"wall", "wall_s", "cpu_s", "created", "run_key", "version"}
 def _datasets(f: h5py.File) -> dict:
     out = {}
     f.visititems(lambda name, obj: out.__setitem__(name, obj)
-                 if isinstance(obj, h5py.Dataset) else None)
+                 if isinstance(obj, h5py.Dataset) and name != "raw/batch_seconds"
+                 else None)  # timings, not results
     return out
 
 

@@ -171,6 +171,7 @@ class ResultsFile:
                 rows["source"][idx], rows["w"][idx], rows["dw"][idx] = src.encode(), w, dw
             raw.create_dataset("pem_rows", data=rows)
         raw.create_dataset("done", data=np.zeros(len(plan.batches), bool))
+        self._batch_log(raw)
         n_ch, n_t = len(plan.names), len(plan.time)
         if plan.n_pairs:
             raw.create_dataset("pem_contrib", (n_ch, plan.n_pairs, n_t), "f8",
@@ -188,6 +189,16 @@ class ResultsFile:
         raw.create_dataset("mean_max", (n_ch,), "f8")
         raw.create_dataset("mean_min", (n_ch,), "f8")
         f.flush()
+
+    def _batch_log(self, raw) -> None:
+        """Per batch: its PEM lanes, MCM samples and the seconds its engine
+        run took in the worker (0 until done), for the CPU time of each
+        method (docs/results.md)."""
+        b = self.plan.batches
+        raw.create_dataset("batch_pem_lanes", data=np.array([len(x.pem) for x in b], "i8"))
+        raw.create_dataset("batch_samples",
+                           data=np.array([x.samples[1] - x.samples[0] for x in b], "i8"))
+        raw.create_dataset("batch_seconds", data=np.zeros(len(b)))
 
     def done_count(self) -> int:
         return int(self.f["raw/done"][:].sum())
@@ -213,6 +224,8 @@ class ResultsFile:
             raw["mcm_series"][:, a:b, :] = out["mcm"]
             raw["mcm_max"][:, a:b] = out["mcm_max"]
             raw["mcm_min"][:, a:b] = out["mcm_min"]
+        if "batch_seconds" in raw:  # (absent in files begun before it existed)
+            raw["batch_seconds"][index] = out.get("wall", 0.0)
         raw["done"][index] = True
         self.f.flush()
 

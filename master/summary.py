@@ -59,8 +59,24 @@ def print_summary(path, wall: float | None = None) -> None:
                 cells.append(f"{v:>{w}.4g}")
         dvf = ", ".join(f"{x:.2f}" for x in r.get("dvf_hz", []))
         print(" ".join(cells) + "  " + dvf)
-    for line in validity_lines(path) + safety_lines(path):
+    for line in batch_time_lines(path) + validity_lines(path) + safety_lines(path):
         print(line)
+
+
+def batch_time_lines(path) -> list:
+    """Engine time of the PEM and MCM batches (``/raw/batch_seconds``)."""
+    with h5py.File(path, "r") as f:
+        if "raw/batch_seconds" not in f:
+            return []
+        sec = f["raw/batch_seconds"][:]
+        pem, mcm = f["raw/batch_pem_lanes"][:], f["raw/batch_samples"][:]
+    parts = []
+    if pem.sum():
+        parts.append(f"PEM {sec[pem > 0].sum():.1f} s for {pem.sum() // 2} pseudo-excitations")
+    if mcm.sum():
+        parts.append(f"MCM {sec[mcm > 0].sum():.1f} s for {mcm.sum()} samples "
+                     f"({sec[mcm > 0].sum() / mcm.sum():.2f} s per sample)")
+    return [f"engine time of the batches: {'; '.join(parts)}"] if parts else []
 
 
 def validity_notes(f) -> list:

@@ -34,7 +34,7 @@ def datasets(path) -> dict:
     out = {}
     with h5py.File(path, "r") as f:
         f.visititems(lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset)
-                     else None)
+                     and n != "raw/batch_seconds" else None)  # timings, not results
         out["@complete"] = f.attrs["complete"]
     return out
 
