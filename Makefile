@@ -25,17 +25,25 @@ fmus: $(STAMP)
 # The paper's studies of Sec. 7 (scenarios/paper/, docs/studies.md).  LONG:
 # many hours on 2 cores at the paper's settings (200 frequencies per source,
 # 1500 MCM samples, 14 + 4 sweep cases).  Resumable: run it again after an
-# interruption and it goes on where it stopped.  It writes the results and
-# their reports; the comparison with the paper's numbers (docs/paper_comparison.md)
-# is still to be written from them.
+# interruption and it goes on where it stopped.  It writes the results, their
+# reports, $(PAPER)/times.txt (the commit, each study's wall seconds, summed over
+# resumed runs) and
+# docs/paper_comparison.md from them (bench/paper_comparison.py).
 PAPER := results/paper
+RQ    := $(BIN)/railquake
+SPEEDS_74 := 150:410:20
+SPEEDS_75 := 200,250,300,350
+TIMED  = t0=$$(date +%s); $(1) && echo "$(2) $$(( $$(date +%s) - t0 ))" >> $(PAPER)/times.txt
 paper: $(STAMP)
-	$(BIN)/railquake run scenarios/paper/pem_mcm.toml --method all --resume --out $(PAPER)/pem_mcm.h5
-	$(BIN)/railquake report $(PAPER)/pem_mcm.h5
-	$(BIN)/railquake sweep scenarios/paper/speeds.toml --set train.speed_kmh=150:410:20 --resume --out $(PAPER)/speeds
-	$(BIN)/railquake report $(PAPER)/speeds
-	$(BIN)/railquake sweep scenarios/paper/irregularity_only.toml --set train.speed_kmh=200,250,300,350 --resume --out $(PAPER)/irregularity_only
-	$(BIN)/railquake report $(PAPER)/irregularity_only
+	mkdir -p $(PAPER)
+	echo "commit $$(git rev-parse --short HEAD 2>/dev/null || echo unknown)" >> $(PAPER)/times.txt
+	$(call TIMED,$(RQ) run scenarios/paper/pem_mcm.toml --method all --resume --out $(PAPER)/pem_mcm.h5,pem_mcm)
+	$(RQ) report $(PAPER)/pem_mcm.h5
+	$(call TIMED,$(RQ) sweep scenarios/paper/speeds.toml --set train.speed_kmh=$(SPEEDS_74) --resume --out $(PAPER)/speeds,speeds)
+	$(RQ) report $(PAPER)/speeds
+	$(call TIMED,$(RQ) sweep scenarios/paper/irregularity_only.toml --set train.speed_kmh=$(SPEEDS_75) --resume --out $(PAPER)/irregularity_only,irregularity_only)
+	$(RQ) report $(PAPER)/irregularity_only
+	$(BIN)/python bench/paper_comparison.py --results $(PAPER) --out docs/paper_comparison.md
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_engines.py

@@ -62,14 +62,16 @@ def load_study(folder: Path) -> dict:
         except ReportError as e:
             left.append((c["file"], str(e).split(": ", 1)[-1]))
             continue
-        cases.append({"file": c["file"], "values": c["values"], "stats": _stats(path)})
+        cases.append({"file": c["file"], "values": c["values"], "stats": case_stats(path)})
     if not cases:
         raise ReportError(f"{folder}: no complete case yet (of {len(man['cases'])}); run "
                           "the sweep (again with --resume)")
     return {"manifest": man, "cases": cases, "left": left}
 
 
-def _stats(path: Path) -> dict:
+def case_stats(path: Path) -> dict:
+    """Per channel of a finished file: MV extremes, peak SD, Eq. 30 extremes,
+    the DVFs and the time-maximum PSD at each (as stored: per rad/s)."""
     out = {}
     with h5py.File(path, "r") as f:
         fr = f["frequency_hz"][:]

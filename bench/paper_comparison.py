@@ -1,0 +1,460 @@
+"""docs/paper_comparison.md from the results of ``make paper`` (issue 9).
+
+Usage:  python bench/paper_comparison.py [--results results/paper]
+            [--out docs/paper_comparison.md] [--figures docs/figures/paper]
+
+Reads what the studies of scenarios/paper/ wrote (``pem_mcm.h5``, the sweep
+folders ``speeds/`` and ``irregularity_only/`` with their reports) and
+``times.txt`` (``make paper`` writes the commit and each study's wall time
+there), puts our numbers next to the paper's (Zeng et al. 2015, Tables 3-4,
+the peak PSDs and DVFs quoted in Secs. 7.3-7.5), and copies the figures it
+refers to.  A study that has not finished is reported as missing; its
+finished sweep cases are used.  Only reads the results.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tomllib
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from railquake.master.report import ReportError, check, inside_fraction  # noqa: E402
+from railquake.master.study_report import case_stats, load_study  # noqa: E402
+
+# ------------------------------------------------------------------ the paper's numbers
+# Table 3: VR1 (%) of the MCM extremes at the sample sizes, and the CPU times (h).
+SIZES = (50, 100, 300, 500, 1000, 1500)
+TABLE3 = {
+    "motor_carbody_vertical_acc": (64.9, 88.2, 117.5, 153.2, 153.2, 153.2),
+    "trailer_carbody_vertical_acc": (93.8, 93.8, 121.1, 130.8, 141.1, 141.1),
+    "motor_carbody_lateral_acc": (116.4, 158.1, 161.9, 161.9, 193.8, 193.8),
+    "trailer_carbody_lateral_acc": (131.6, 131.6, 163.7, 163.7, 183.6, 190.2),
+    "motor_bogie_vertical_acc": (45.5, 50.5, 63.5, 75.0, 79.4, 82.9),
+    "trailer_bogie_vertical_acc": (38.0, 44.9, 63.5, 72.3, 85.9, 86.7),
+    "motor_bogie_lateral_acc": (55.0, 78.1, 100.3, 100.3, 129.9, 136.8),
+    "trailer_bogie_lateral_acc": (68.1, 71.9, 93.8, 93.8, 128.0, 128.0),
+    "motor_wheel_rail_lateral_force": (68.7, 68.7, 116.9, 116.9, 122.8, 122.8),
+    "trailer_wheel_rail_lateral_force": (64.4, 71.5, 101.4, 110.9, 125.6, 125.6),
+    "motor_wheel_load_decrement": (51.2, 69.4, 84.3, 87.1, 89.9, 89.9),
+    "trailer_wheel_load_decrement": (50.4, 60.9, 74.5, 81.5, 81.5, 88.9),
+    "girder_mid_vertical_acc": (55.7, 61.5, 71.3, 71.3, 83.8, 83.8),
+    "girder_mid_lateral_acc": (49.4, 54.8, 65.2, 69.4, 73.4, 73.4),
+    "girder_end_lateral_acc": (51.0, 54.4, 59.3, 65.4, 77.5, 77.5),
+}
+MCM_HOURS = (58.2, 116.4, 349.1, 581.8, 1163.6, 1745.4)  # Table 3, 3.4 GHz PC
+PEM_HOURS = 12.4  # Sec. 7.2, 200 frequencies
+# Sec. 7.3 (300 km/h, earthquake and irregularities): DVFs (Hz) and PSD peaks
+# (m^2/s^3) quoted in the text for Figs. 6 and 7; Sec. 7.5 for Figs. 13, 16.
+SEC73 = {
+    "girder_mid_vertical_acc": ((5.34,), 0.172),
+    "girder_mid_lateral_acc": ((3.07,), None),
+    "trailer_carbody_vertical_acc": ((0.83, 5.19), 3.76e-3),
+    "trailer_carbody_lateral_acc": ((1.49, 2.98), 8.63e-3),
+}
+SEC75_PEAKS = {"trailer_carbody_vertical_acc": 3.65e-3,
+               "trailer_carbody_lateral_acc": 3.17e-3,
+               "girder_mid_vertical_acc": 3.34e-4}
+# Table 4 (irregularities only): DVFs (Hz) at 200, 250, 300, 350 km/h.
+SPEEDS4 = (200.0, 250.0, 300.0, 350.0)
+TABLE4 = {
+    "motor_carbody_vertical_acc": ("0.82", "0.82", "0.86", "0.86"),
+    "trailer_carbody_vertical_acc": ("0.74", "0.77", "0.77", "0.77"),
+    "motor_carbody_lateral_acc": ("1.06", "1.10", "1.06", "1.07"),
+    "trailer_carbody_lateral_acc": ("1.06", "1.10", "1.14", "1.07"),
+    "motor_carbody_pitch_acc": ("1.06", "1.06", "1.10", "1.07"),
+    "trailer_carbody_pitch_acc": ("0.98", "1.03", "1.06", "1.07"),
+    "motor_carbody_yaw_acc": ("1.22", "1.14", "1.19", "1.11"),
+    "trailer_carbody_yaw_acc": ("1.27", "1.27", "1.32", "1.34"),
+    "motor_bogie_vertical_acc": ("4.69, 21.4, 44.7", "6.08, 27.0, 55.8", "6.09, 32.4, 67.0",
+                                 "6.37, 39.2, 78.2"),
+    "trailer_bogie_vertical_acc": ("4.87, 21.4, 44.7", "6.54, 28.0, 55.8", "7.85, 33.6, 67.0",
+                                   "8.22, 39.2, 78.2"),
+    "motor_bogie_lateral_acc": ("5.83", "8.44", "9.42", "10.2"),
+    "trailer_bogie_lateral_acc": ("5.84, 17.4", "6.78, 18.8", "8.14, 21.7", "10.2"),
+    "motor_bogie_pitch_acc": ("5.83", "6.31", "6.55, 50.1, 83.3", "6.60, 58.4, 97.2"),
+    "trailer_bogie_pitch_acc": ("11.6, 33.4, 55.5", "14.0, 41.7, 69.4", "16.8, 50.1, 83.3",
+                                "19.0, 58.4, 97.2"),
+    "motor_bogie_yaw_acc": ("14.5", "14.6", "14.6", "14.7"),
+    "trailer_bogie_yaw_acc": ("32.2", "32.4", "32.4", "32.7"),
+    "motor_wheelset_lateral_acc": ("10.4, 15.6", "11.3, 15.7", "12.1, 16.2", "12.3, 16.4"),
+    "trailer_wheelset_lateral_acc": ("13.0, 24.1, 33.2", "14.0, 26.0", "15.7", "16.4, 32.7"),
+    "motor_wheelset_lateral_force": ("1.02, 15.6", "1.03, 12.6, 15.7", "1.00, 16.2",
+                                     "1.00, 15.8"),
+    "trailer_wheelset_lateral_force": ("1.27, 14.0, 33.4", "1.23, 5.87, 16.8",
+                                       "1.27, 6.31, 16.8", "1.24, 18.3, 33.7"),
+    "girder_mid_vertical_acc": ("5-7, 22-25, 35-43", "4-6, 25-33, 51-57", "5-8, 30-40, 62-69",
+                                "4-7, 35-43, 72-81"),
+}
+SWEEP_CHANNELS = ("girder_mid_vertical_acc", "girder_mid_lateral_acc",
+                  "motor_carbody_vertical_acc", "motor_carbody_lateral_acc",
+                  "trailer_carbody_vertical_acc", "trailer_carbody_lateral_acc")  # Figs. 8-12
+HALF_AXLE_BASE = 1.25  # m, L_i of Table 1 (2.5 m bogie axle base)
+
+
+# ------------------------------------------------------------------ reading
+def times(folder: Path) -> dict:
+    """``times.txt``: lines ``key value``; the last commit, and per study the
+    sum of its wall seconds (a resumed study has one line per run)."""
+    out: dict = {}
+    path = folder / "times.txt"
+    if path.exists():
+        for line in path.read_text().splitlines():
+            k, _, v = line.strip().partition(" ")
+            if k == "commit":
+                out[k] = v.strip()
+            elif k:
+                out[k] = out.get(k, 0.0) + float(v)
+    return out
+
+
+def settings(text: str, extra: dict | None = None) -> str:
+    """The scenario values a study's cost and form depend on, in words."""
+    from railquake.models.parameters import resolve
+
+    data = tomllib.loads(text)
+    for k, v in (extra or {}).items():
+        sec, _, name = k.partition(".")
+        data.setdefault(sec, {})[name] = v
+    p = resolve(data)
+    pem, sm = p["pem"], p["seismic"]
+    parts = [f"{pem['n_irregularity']} irregularity frequencies per source"]
+    if sm["enabled"]:
+        parts += [f"{pem['n_seismic']} seismic ({pem['seismic_grid']} grid)",
+                  f"seismic formulation `{sm['formulation']}`"]
+    else:
+        parts.append("no earthquake")
+    parts.append(f"PEM form `{pem['combine']}`")
+    return ", ".join(parts)
+
+
+def engine_seconds(path: Path) -> dict:
+    """Engine time of the PEM and MCM batches of a file (/raw/batch_seconds)."""
+    with h5py.File(path, "r") as f:
+        if "raw/batch_seconds" not in f:
+            return {}
+        sec = f["raw/batch_seconds"][:]
+        pem, mcm = f["raw/batch_pem_lanes"][:], f["raw/batch_samples"][:]
+        return {"pem": float(sec[pem > 0].sum()), "mcm": float(sec[mcm > 0].sum()),
+                "samples": int(mcm.sum()), "pairs": int(pem.sum() // 2),
+                "engine": str(f.attrs["engine"])}
+
+
+def sweep_seconds(folder: Path) -> float:
+    return sum(engine_seconds(p).get("pem", 0.0) for p in folder.glob("*.h5"))
+
+
+def finished(path: Path) -> bool:
+    try:
+        check(path)
+    except ReportError:
+        return False
+    return True
+
+
+def fmt(x, digits=3) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}"
+
+
+def hz(values) -> str:
+    return ", ".join(f"{v:.2f}" for v in values) if len(values) else "-"
+
+
+def table(head: list, rows: list) -> list:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + \
+        ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+
+
+def label(name: str) -> str:
+    return name.replace("_", " ")
+
+
+# ------------------------------------------------------------------ sections
+def section_provenance(folder: Path, tm: dict) -> list:
+    out = ["## How these numbers were made", ""]
+    rows = []
+    for study, what in (("pem_mcm", "pem_mcm.h5"), ("speeds", "speeds"),
+                        ("irregularity_only", "irregularity_only")):
+        path = folder / what
+        if not path.exists():
+            rows.append((study, "not run", "-", "-", "-"))
+            continue
+        if path.is_dir():
+            try:
+                st = load_study(path)
+            except ReportError as e:
+                rows.append((study, f"no finished case ({e})", "-", "-", "-"))
+                continue
+            man = st["manifest"]
+            n = len(man["cases"])
+            extra = {k: v[0] for k, v in man["values"].items() if len(v) == 1}
+            done = f"{len(st['cases'])} of {n} cases"
+            rows.append((study, f"{done}; {settings(man['scenario'], extra)}",
+                         man["engine"], fmt(sweep_seconds(path) / 3600, 3),
+                         fmt(float(tm[study]) / 3600, 3) if study in tm else "-"))
+        else:
+            with h5py.File(path, "r") as f:
+                text, engine = str(f.attrs["scenario"]), str(f.attrs["engine"])
+            es = engine_seconds(path)
+            state = "complete" if finished(path) else "NOT complete"
+            rows.append((study, f"{state}; {settings(text)}", engine,
+                         fmt((es.get("pem", 0) + es.get("mcm", 0)) / 3600, 3),
+                         fmt(float(tm[study]) / 3600, 3) if study in tm else "-"))
+    out += [f"Results of commit `{tm.get('commit', 'unknown')}` "
+            "(`times.txt` of the results folder), on the project's 2-core machine.",
+            "Engine hours: the sum of the batches' engine time (`/raw/batch_seconds`, "
+            "one BLAS thread per worker: CPU time); wall hours: the study's command, "
+            "two workers.", ""]
+    out += table(["study", "what ran", "engine", "engine hours", "wall hours"], rows) + [""]
+    return out
+
+
+def section_table3(path: Path) -> list:
+    out = ["## Sec. 7.2: PEM against MCM (Table 3, Figs. 3-5)", ""]
+    if not finished(path):
+        return out + [f"`{path.name}` is missing or not complete: not compared.", ""]
+    es = engine_seconds(path)
+    rows, check_rows = [], []
+    with h5py.File(path, "r") as f:
+        n_s, text = int(f.attrs["n_samples"]), str(f.attrs["scenario"])
+        for name, paper in TABLE3.items():
+            if name not in f["mcm"]:
+                continue
+            m, c = f["mcm"][name], f["channels"][name]
+            vr = dict(zip(m["vr1_sizes"][:].tolist(), m["vr1_percent"][:].tolist()))
+            rows.append([label(name)] + [f"{p:.1f} / {fmt(vr.get(s), 4)}"
+                                        for s, p in zip(SIZES, paper)])
+            sd_pem, sd_mcm = float(c["sd"][:].max()), float(m.attrs["sd_max"])
+            inside = inside_fraction(m["max"][:], m["min"][:], float(c.attrs["max_estimate"]),
+                                     float(c.attrs["min_estimate"]))
+            check_rows.append([label(name), fmt(sd_pem, 4), fmt(sd_mcm, 4),
+                               f"{100 * (sd_mcm / sd_pem - 1):+.1f} %",
+                               f"{100 * inside:.1f} %"])
+    per_sample = es["mcm"] / max(es["samples"], 1) / 3600
+    rows.append(["CPU time (h)"] + [f"{p:.1f} / {s * per_sample:.2f}"
+                                    for s, p in zip(SIZES, MCM_HOURS)])
+    se = 100 / np.sqrt(2 * (n_s - 1))
+    out += [f"VR1 (Eq. 31, %) of the signed peak over the first i of our {n_s} samples, "
+            "paper / ours.  The CPU time row is the paper's 3.4 GHz PC against our "
+            f"engine time per sample ({es['engine']} engine, {per_sample * 3600:.2f} s per "
+            f"sample) times the sample size.  PEM: paper {PEM_HOURS} h for 200 "
+            f"frequencies, ours {es['pem'] / 3600:.2f} h of engine time for "
+            f"{es['pairs']} pseudo-excitations ({settings(text)}).", ""]
+    out += table(["item"] + [str(s) for s in SIZES], rows) + [""]
+    out += ["VR1 is the spread of the sample extremes, so it grows with the sample "
+            "size in both; its value depends on the whole distribution of the peaks, "
+            "not on the method, and the paper's values are one realization of it.", "",
+            "The check the paper's Figs. 3-5 make, in numbers: the peak SD of the MCM "
+            f"samples against PEM (sampling error of an SD about {se:.1f} % here), and the "
+            "share of the samples whose extremes lie inside the PEM bounds of Eq. 30:", ""]
+    out += table(["channel", "PEM peak SD", "MCM peak SD", "MCM / PEM - 1",
+                  "samples inside the Eq. 30 bounds"], check_rows) + [""]
+    return out
+
+
+def section_sec73(pem_mcm: Path, speeds: Path) -> list:
+    out = ["## Sec. 7.3: PSDs at 300 km/h with the earthquake (Figs. 6-7)", "",
+           "Our PSDs are one-sided per rad/s (docs/results.md); per Hz they are 2 pi "
+           "times larger.  The paper's unit, m^2/s^3, fits both; we read its values "
+           "as per rad/s, the convention of its Eqs. 22-28.  DVFs: the local maxima of "
+           "the time-maximum PSD, strongest first (at least 10 % of the largest).", ""]
+    sources = []
+    if finished(pem_mcm):
+        with h5py.File(pem_mcm, "r") as f:
+            text = str(f.attrs["scenario"])
+        sources.append((f"pem_mcm.h5: {settings(text)}", case_stats(pem_mcm)))
+    case = _case_at(speeds, 300.0)
+    if case:
+        with h5py.File(speeds / case["file"], "r") as f:
+            text = str(f.attrs["scenario"])
+        sources.append((f"speeds/{case['file']}: {settings(text)}", case["stats"]))
+    if not sources:
+        return out + ["No finished result at 300 km/h.", ""]
+    rows = []
+    for name, (dvf, peak) in SEC73.items():
+        for what, st in sources:
+            if name not in st:
+                continue
+            s = st[name]
+            rows.append([label(name), what, hz(dvf), hz(s["dvf_hz"]),
+                         fmt(peak), fmt(s["psd_max"])])
+    out += table(["channel", "ours from", "paper DVF (Hz)", "our DVF (Hz)",
+                  "paper PSD peak", "our PSD peak"], rows) + [""]
+    return out
+
+
+def _case_at(folder: Path, speed: float):
+    if not folder.is_dir():
+        return None
+    try:
+        st = load_study(folder)
+    except ReportError:
+        return None
+    for c in st["cases"]:
+        if abs(float(c["values"].get("train.speed_kmh", -1)) - speed) < 1e-9:
+            return c
+    return None
+
+
+def section_speeds(folder: Path, figures: Path, dest: Path) -> list:
+    out = ["## Sec. 7.4: the speed sweep (Figs. 8-12)", ""]
+    if not folder.is_dir():
+        return out + ["`speeds/` was not run.", ""]
+    try:
+        st = load_study(folder)
+    except ReportError as e:
+        return out + [f"No finished case: {e}", ""]
+    cases = sorted(st["cases"], key=lambda c: c["values"]["train.speed_kmh"])
+    speeds = [c["values"]["train.speed_kmh"] for c in cases]
+    out += [f"{len(cases)} of {len(st['manifest']['cases'])} speeds finished"
+            + (f" (left out: {', '.join(f for f, _ in st['left'])})" if st["left"] else "")
+            + ".  Per channel: the DVFs and the time-maximum PSD at each (per rad/s), "
+            "the paper's Figs. 8-12 (a) and (b).", ""]
+    for name in (n for n in SWEEP_CHANNELS if n in cases[0]["stats"]):
+        rows = []
+        for v, c in zip(speeds, cases):
+            s = c["stats"][name]
+            rows.append([f"{v:g}", hz(s["dvf_hz"]),
+                         ", ".join(fmt(x) for x in s["psd_at_dvf"]) or "-",
+                         fmt(s["sd_max"], 4)])
+        out += [f"**{label(name)}**", ""]
+        out += table(["km/h", "DVFs (Hz)", "PSD at the DVFs", "peak SD"], rows) + [""]
+        fig = _copy(folder / "report" / f"study_{name}.png", figures, dest)
+        if fig:
+            out += [f"![{label(name)}]({fig})", ""]
+    peaks = {n: [c["stats"][n]["psd_max"] for c in cases] for n in SWEEP_CHANNELS[:2]
+             if n in cases[0]["stats"]}
+    spread = {n: (max(v) / min(v) - 1) if min(v) > 0 else float("nan")
+              for n, v in peaks.items()}
+    out += ["The paper (Fig. 8): the bridge's PSD peak and DVF vary little with speed. "
+            "Ours: the girder's PSD peak varies by "
+            + ", ".join(f"{100 * x:.0f} % ({label(n)})" for n, x in spread.items())
+            + " over the speeds (largest / smallest - 1).", ""]
+    return out
+
+
+def section_table4(folder: Path, figures: Path, dest: Path) -> list:
+    out = ["## Sec. 7.5: track irregularities alone (Table 4, Figs. 13-16)", ""]
+    if not folder.is_dir():
+        return out + ["`irregularity_only/` was not run.", ""]
+    cases = {s: _case_at(folder, s) for s in SPEEDS4}
+    rows = []
+    for name, paper in TABLE4.items():
+        cells = [label(name)]
+        for s, pv in zip(SPEEDS4, paper):
+            c = cases[s]
+            ours = hz(c["stats"][name]["dvf_hz"]) if c and name in c["stats"] else "-"
+            cells.append(f"{pv} / {ours if c else 'not run'}")
+        rows.append(cells)
+    out += ["DVFs (Hz), paper / ours, strongest first (the paper's order is by "
+            "frequency).", ""]
+    out += table(["item"] + [f"{s:g} km/h" for s in SPEEDS4], rows) + [""]
+    harm = ", ".join(f"{s:g} km/h: {s / 3.6 / HALF_AXLE_BASE / 2:.1f} and "
+                     f"{s / 3.6 / HALF_AXLE_BASE:.1f} Hz" for s in SPEEDS4)
+    out += [f"The wheelbase harmonics f = v / (n L_i) of the paper's remark (2), L_i = "
+            f"{HALF_AXLE_BASE} m, n = 2 and 1: {harm}.", ""]
+    c = cases[300.0]
+    if c:
+        rows = [[label(n), fmt(p), fmt(c["stats"][n]["psd_max"])]
+                for n, p in SEC75_PEAKS.items() if n in c["stats"]]
+        out += ["PSD peaks at 300 km/h (Figs. 13 and 16), per rad/s:", ""]
+        out += table(["channel", "paper", "ours"], rows) + [""]
+    for name in ("trailer_carbody_vertical_acc", "trailer_bogie_vertical_acc",
+                 "girder_mid_vertical_acc"):
+        fig = _copy(folder / "report" / f"study_{name}.png", figures, dest)
+        if fig:
+            out += [f"![{label(name)}]({fig})", ""]
+    return out
+
+
+CAUSES = """## What we know of the differences
+
+* **Grid resolution.**  The paper's combined form (Eq. 28) uses one linear
+  grid for all sources; with 200 frequencies over 0.33-83 Hz at 300 km/h its
+  spacing is 0.415 Hz, wider than the half-power width of the carbody modes
+  (bounce 0.75-0.84 Hz) and of the bridge's 3 Hz lateral mode (0.4 Hz), so
+  PSD peaks fall on neighbouring grid points and their heights depend on
+  where the points fall.  A study run with fewer frequencies (the table at
+  the top) has a coarser grid still; its DVFs below 2 Hz are the grid points
+  nearest the modes.  The independent form (pem_mcm.h5) resolves the carbody
+  modes with its logarithmic irregularity grid.
+* **Independent sources against Eq. 28.**  The paper's single sum adds the
+  cross terms of independent processes (docs/verification.md, "Eq. 28"):
+  wheel-rail forces up to +38 %, carbody roll +35 %, carbody vertical -8 %.
+  Our PEM agrees with our MCM in the independent form (Sec. 7.2 above).
+* **Bogie and wheel-rail frequencies.**  The paper's bogie DVFs follow the
+  wheelbase filter f = v / (n L_i); ours show, in addition, a band at
+  40-45 Hz where the wheel-rail vertical force peaks too, which we take to
+  be the wheelsets on the track's stiffness (wheel-on-track resonance).  It
+  pulls the bogie peaks off the wheelbase harmonics at 300 km/h.  No
+  parameter of the paper explains it and none was tuned.
+* **Frames.**  Our accelerations are absolute (docs/results.md); the paper's
+  are presumably relative to the ground.  For the girder the difference is
+  2-3 %; for the carbody it is the ground acceleration itself where the
+  bridge does not move the train.
+* **The earthquake on the train.**  The paper's studies apply the ground
+  forces to girders and piers only (Eqs. 19-21, `seismic.formulation =
+  "paper"`, as the scenarios here do); a user's scenario gets the
+  consistent formulation by default (docs/assumptions.md A24).
+"""
+
+
+def _copy(src: Path, figures: Path, dest: Path) -> str | None:
+    """Copy a figure next to the document; its link relative to it."""
+    if not src.exists():
+        return None
+    figures.mkdir(parents=True, exist_ok=True)
+    owner = src.parent.parent.name if src.parent.name == "report" else src.parent.name
+    target = figures / f"{owner}_{src.name}"
+    shutil.copyfile(src, target)
+    return str(target.relative_to(dest.parent)) if target.is_relative_to(dest.parent) \
+        else str(target)
+
+
+def write(folder: Path, dest: Path, figures: Path) -> str:
+    tm = times(folder)
+    parts = ["# The paper's studies, reproduced (Zeng et al. 2015, Sec. 7)", "",
+             "Written by `bench/paper_comparison.py` from the results of `make paper` "
+             f"(`{folder}`).  Every number of ours below is read from those files; the "
+             "paper's are from its Tables 3-4 and the values its text quotes for the "
+             "figures.", ""]
+    parts += section_provenance(folder, tm)
+    parts += section_table3(folder / "pem_mcm.h5")
+    for stem in ("vr1", "psd_girder_mid", "psd_trailer_carbody",
+                 "mcm_trailer_carbody_lateral_acc", "mcm_girder_mid_lateral_acc"):
+        fig = _copy(folder / "pem_mcm_report" / f"{stem}.png", figures, dest)
+        if fig:
+            parts += [f"![{stem}]({fig})", ""]
+    parts += section_sec73(folder / "pem_mcm.h5", folder / "speeds")
+    parts += section_speeds(folder / "speeds", figures, dest)
+    parts += section_table4(folder / "irregularity_only", figures, dest)
+    parts += [CAUSES]
+    text = "\n".join(parts)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(dest)
+    return text
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", default="results/paper", type=Path)
+    ap.add_argument("--out", default="docs/paper_comparison.md", type=Path)
+    ap.add_argument("--figures", default=None, type=Path,
+                    help="where the figures go (default: figures/paper next to --out)")
+    args = ap.parse_args()
+    figures = args.figures or args.out.parent / "figures" / "paper"
+    write(args.results, args.out, figures)
+    print(f"{args.out}: written from {args.results}")
+
+
+if __name__ == "__main__":
+    main()
