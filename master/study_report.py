@@ -95,10 +95,20 @@ def case_stats(path: Path) -> dict:
 def axes_of(man: dict) -> tuple[str, list]:
     """(x key, the other keys)."""
     keys = man["keys"]
-    numeric = [k for k in keys if len(man["values"][k]) > 1 and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in man["values"][k])]
+    numeric = [k for k in keys if len(man["values"][k]) > 1 and _numeric(man["values"][k])]
     x = numeric[0] if numeric else keys[0]
     return x, [k for k in keys if k != x]
+
+
+def _numeric(vals) -> bool:
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
+
+
+def x_values(study: dict, xkey: str) -> list:
+    """The swept values of the x key in axis order: ascending if numeric (a
+    sweep may list them in any order), else as given."""
+    vals = study["manifest"]["values"][xkey]
+    return sorted(vals) if _numeric(vals) else list(vals)
 
 
 def series(study: dict, xkey: str, others: list) -> dict:
@@ -107,7 +117,7 @@ def series(study: dict, xkey: str, others: list) -> dict:
     for c in study["cases"]:
         label = case_label({k: c["values"][k] for k in others}) if others else ""
         out.setdefault(label, []).append(c)
-    vals = study["manifest"]["values"][xkey]
+    vals = x_values(study, xkey)
     for cs in out.values():
         cs.sort(key=lambda c: vals.index(c["values"][xkey]))
     return out
@@ -207,8 +217,8 @@ def figure(study: dict, name: str, xkey: str, groups: dict, refs: dict, out: Pat
         _log_axis(axes[1], "y")
     _plot(axes[2], sd, xl, "SD of " + ylabel, "(c) peak SD")
     _plot(axes[3], ext, xl, ylabel, "(d) Eq. 30 extremes")
-    vals = study["manifest"]["values"][xkey]
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+    vals = x_values(study, xkey)
+    if not _numeric(vals):
         for ax in axes:
             ax.set_xticks(range(len(vals)), [format_value(v) for v in vals])
     return _save(fig, out, f"study_{name}.png")
@@ -217,7 +227,7 @@ def figure(study: dict, name: str, xkey: str, groups: dict, refs: dict, out: Pat
 # ------------------------------------------------------------------ tables
 def dvf_table(study: dict, names: list, xkey: str, groups: dict) -> tuple[list, list]:
     """Table 4 layout: a row per channel (and group), a column per x value."""
-    vals = study["manifest"]["values"][xkey]
+    vals = x_values(study, xkey)
     head = ["channel"] + ([""] if any(groups) else []) + \
         [f"{xkey} = {format_value(v)}" for v in vals]
     body = []

@@ -21,7 +21,7 @@ CHANNELS = ("motor_carbody_vertical_acc", "girder_mid_lateral_acc")
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("study") / "speeds"
-    sets = [sweep.parse_set("train.speed_kmh=250,300"),
+    sets = [sweep.parse_set("train.speed_kmh=300,250"),  # axis ascending anyway
             sweep.parse_set("pem.kappa=2.5,3")]
     sweep.run_sweep(load(TINY), sets, out, "pem", "monolithic", workers=1, progress=False,
                     log=None)
