@@ -143,6 +143,9 @@ class ResultsFile:
                        n_pairs=plan.n_pairs, window_start=plan.window.start,
                        window_end=plan.window.end, window_rule=analysis.WINDOW_RULE)
         f.attrs["seismic_formulation"] = scenario.params["seismic"]["formulation"]
+        # m/s, inf: uniform ground motion (wave passage, docs/assumptions.md A26)
+        f.attrs["seismic_apparent_velocity"] = float(
+            scenario.params["seismic"]["apparent_velocity"])
         t = f.create_dataset("time", data=plan.time)
         t.attrs.update(units="s", window_start=plan.window.start, window_end=plan.window.end)
         raw = f.create_group("raw")

@@ -30,12 +30,20 @@ def summary_rows(path) -> list:
     return rows
 
 
+def _ground_motion(c: float) -> str:
+    """The ground motion a file was run with (seismic.apparent_velocity)."""
+    if not np.isfinite(c):
+        return "uniform ground motion"
+    return f"wave passage at {c:g} m/s"
+
+
 def print_summary(path, wall: float | None = None) -> None:
     rows = summary_rows(path)
     with h5py.File(path, "r") as f:
         a = f.attrs
         head = (f"{path}: method {a['method']}, engine {a['engine']}, seismic "
-                f"formulation {a.get('seismic_formulation', 'paper')}")
+                f"formulation {a.get('seismic_formulation', 'paper')}, "
+                + _ground_motion(a.get("seismic_apparent_velocity", np.inf)))
         if "window_start" in a:
             head += (f"; statistics over t = {a['window_start']:.3g} .. "
                      f"{a['window_end']:.3g} s (analysis window)")

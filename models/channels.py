@@ -78,7 +78,7 @@ class VehicleChannels:
             ("wheelset_lateral_acc", "wheelset2_y", "m/s^2")]
 
     def __init__(self, port, car_types, lateral_force: bool = True):
-        self.channels, acc, fy = [], [], []
+        self.channels, acc, fy, self.cars = [], [], [], []
         names = list(port.names)
         per_car = port.n // len(car_types) if len(car_types) else 0
         for car, label in _car_labels(car_types):
@@ -89,6 +89,7 @@ class VehicleChannels:
                                              f"{label} car: {dof} acceleration (absolute)",
                                              ground=_direction(dof)))
                 acc.append(car * per_car + names.index(dof))
+                self.cars.append(car)
             if lateral_force:
                 left = 2 * (vehicle.WHEELSETS * car + 1)  # contacts: (left, right) per wheelset
                 self.channels.append(Channel(
@@ -106,15 +107,19 @@ class VehicleChannels:
     def compute(self, a, Fy=None, ag=None) -> np.ndarray:
         """a: port-state accelerations (n, lanes), relative to the ground; Fy:
         lateral force on the rails (n_contacts, lanes); ag: (2, lanes) ground
-        acceleration (lateral, vertical; None: zero).  Returns (n_channels,
-        lanes), accelerations absolute."""
+        acceleration (lateral, vertical; None: zero), or (2, n_cars, lanes)
+        per car (wave passage: the track's quasi-static acceleration at the
+        car, models.ground).  Returns (n_channels, lanes), accelerations
+        absolute."""
         out, i, j = [], 0, 0
         for ch in self.channels:
             if ch.name.endswith("lateral_force"):
                 out.append(Fy[self.fy[j]].sum(axis=0))
                 j += 1
             else:
-                out.append(_absolute(a[self.acc[i]], ch, ag))
+                per_car = ag is not None and np.ndim(ag) == 3
+                out.append(_absolute(a[self.acc[i]], ch,
+                                     ag[:, self.cars[i]] if per_car else ag))
                 i += 1
         return np.array(out)
 
@@ -172,9 +177,13 @@ def _components(points) -> list:
 class StructureChannels:
     """Bridge accelerations/displacements and vertical wheel-rail forces."""
 
-    def __init__(self, car_types, wheel_load, p: dict, points: list = BRIDGE_POINTS):
+    def __init__(self, car_types, wheel_load, p: dict, points: list = BRIDGE_POINTS,
+                 quasi_static=None):
         """car_types: from the rear; wheel_load: static load per contact (N);
-        points: (name, unit, ..., derivative order) of the report points."""
+        points: (name, unit, ..., derivative order) of the report points;
+        quasi_static: with wave passage, the points' rows over the support
+        accelerations (n_points, 2 n_supports), the quasi-static acceleration
+        R r_k at each point (models.track_bridge.quasi_static_influence)."""
         k = report_span(p)
         self.order = np.array([pt[-1] for pt in points])
         self.channels = [Channel(n, u, f"span {k}: {n.replace('_', ' ')}"
@@ -199,13 +208,16 @@ class StructureChannels:
         for i, ch in enumerate(self.channels[:len(points)]):
             if ch.ground is not None:
                 self.ground_rows[i, ch.ground] = 1.0
+        if quasi_static is not None:  # the acceleration points' quasi-static motion
+            self.ground_rows = np.asarray(quasi_static, float) * (self.order == 2)[:, None]
 
     def compute(self, R, u, a, Q, gravity, ag=None) -> np.ndarray:
         """R: report-point rows over the structure coordinates (at this
         instant); u, a: displacement/acceleration (n, lanes), relative to the
         ground; Q: vertical wheel-rail forces (n_contacts, lanes), static part
         included for lanes with gravity (gravity: (lanes,) 0/1); ag: (2,
-        lanes) ground acceleration (None: zero).  Accelerations absolute."""
+        lanes) ground acceleration, with wave passage (2 n_supports, lanes)
+        per support (None: zero).  Accelerations absolute."""
         disp, acc = R @ u, R @ a
         if ag is not None:
             acc = acc + self.ground_rows @ np.asarray(ag, float)

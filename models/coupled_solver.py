@@ -55,6 +55,10 @@ class CoupledSolver:
         self.channels = self.vch.channels + self.sch.channels
         # effective earthquake force on the port's bodies, per unit (a_gy, a_gz)
         self.ground = port_ground_force(port, ssys.p)
+        # with wave passage: the car of every port state (the bodies are shaken
+        # by the track's quasi-static acceleration at their car, models.ground)
+        self.motion = ssys.contacts.motion
+        self._car = np.arange(self.nv) // max(1, self.nv // max(1, len(car_types)))
         # the port's coupling matrices, sparse (per car) for the products with L
         self._coupling = tuple(sp.csr_matrix(a) for a in (port.Bu, port.Bv, port.Dv.T,
                                                            port.Dx.T))
@@ -99,7 +103,7 @@ class CoupledSolver:
         r, dr, _ = coupling.irregularity_inputs(values)
         fs = coupling.structure_load(self.sys.structure, self.sys.contacts, t, ops, values,
                                      gravity, pt.Eu, pt.Ev)
-        fv = pt.Bu @ r + pt.Bv @ dr + self.ground @ ground_acc(values)
+        fv = pt.Bu @ r + pt.Bv @ dr + self.port_ground(t, values)
         if f_state is not None:
             fv = fv + pt.Bg @ f_state
             fs = fs + ops.L.T @ (pt.Eg @ f_state)
@@ -117,11 +121,33 @@ class CoupledSolver:
         con, nv, n = self.sys.contacts, self.nv, self.sys.contacts.n
         F = self.rail_forces(X, V, ops, values, f_state)
         u, ud = X[nv:], V[nv:]
-        Q = coupling.vertical_contact_force(con, ops, u, ud, A[nv:], values, F[:n], gravity)
+        Q = coupling.vertical_contact_force(con, ops, u, ud, A[nv:], values, F[:n], gravity,
+                                            t)
         R = self.sys.structure.observe(con.axle_x(t))
-        ag = ground_acc(values)
-        return np.vstack([self.vch.compute(A[:nv], F[n:], ag),
-                          self.sch.compute(R, u, A[nv:], Q, gravity, ag)])
+        if self.motion is None:
+            ag = ground_acc(values)
+            return np.vstack([self.vch.compute(A[:nv], F[n:], ag),
+                              self.sch.compute(R, u, A[nv:], Q, gravity, ag)])
+        return np.vstack([self.vch.compute(A[:nv], F[n:], self.car_ground(t, values)),
+                          self.sch.compute(R, u, A[nv:], Q, gravity, con.ground(values))])
+
+    # ------------------------------------------------------------ ground
+    def car_ground(self, t: float, values) -> np.ndarray:
+        """(2, n_cars, lanes): the lateral and vertical ground acceleration that
+        shakes every car, with wave passage the track's quasi-static one at
+        the car's centre (the mean of its axles)."""
+        x = self.sys.contacts.axle_x(t)
+        centres = x.reshape(-1, vehicle.WHEELSETS).mean(axis=1)
+        return self.motion.at(centres, values)
+
+    def port_ground(self, t: float, values) -> np.ndarray:
+        """Effective earthquake force on the port's bodies (n, lanes)."""
+        if self.motion is None:
+            return self.ground @ ground_acc(values)
+        if not self.ground.any():
+            return np.zeros((self.nv, np.shape(values.ag["seismic_y"])[-1]))
+        a = self.car_ground(t, values)[:, self._car]  # (2, n, lanes)
+        return self.ground[:, 0, None] * a[0] + self.ground[:, 1, None] * a[1]
 
     # ------------------------------------------------------------ static
     def static_deflection(self, t: float, f_state=None) -> np.ndarray:

@@ -110,9 +110,13 @@ def crossing_time(layout, x0_rear: float, speed: float, rear_gap: float) -> floa
 class Contacts:
     """Contact geometry and wheelset terms of a train on a structure."""
 
-    def __init__(self, structure, axles: Axles, front_gap: float, shaken: bool = False):
+    def __init__(self, structure, axles: Axles, front_gap: float, shaken: bool = False,
+                 motion=None):
         """``shaken``: the wheelsets' vertical inertia takes the effective
-        earthquake force (seismic.formulation = "consistent")."""
+        earthquake force (seismic.formulation = "consistent"); ``motion``: the
+        supports' motion with wave passage (models.ground.SupportMotion; None:
+        uniform ground motion)."""
+        self.motion = motion
         self.structure = structure
         self.axles = axles
         self.x0 = start_positions(structure.layout, axles, front_gap)  # (n_axles,)
@@ -126,6 +130,21 @@ class Contacts:
 
     def axle_x(self, t: float) -> np.ndarray:
         return self.x0 + self.speed * t
+
+    def ground(self, values) -> np.ndarray:
+        """The ground accelerations the structure's seismic load multiplies:
+        (2, lanes) lateral and vertical, or with wave passage (2 n_supports,
+        lanes) per support (models.ground)."""
+        if self.motion is None:
+            return np.vstack([values.ag["seismic_y"], values.ag["seismic_z"]])
+        return self.motion.stacked(values)
+
+    def vertical_ground(self, t: float, values) -> np.ndarray:
+        """Vertical ground acceleration under every contact, (1 or n, lanes):
+        with wave passage the track's quasi-static one where the wheel is."""
+        if self.motion is None:
+            return values.ag["seismic_z"][None, :]
+        return self.motion.at(np.repeat(self.axle_x(t), 2), values)[1]
 
     def duration(self, rear_gap: float) -> float:
         """Time until the rear axle is ``rear_gap`` beyond the bridge end."""

@@ -30,6 +30,7 @@ class Param:
     lo: float | None = None
     hi: float | None = None
     choices: tuple | None = None
+    infinite: bool = False  # +inf is a valid value (a limit, e.g. uniform ground motion)
 
 
 P = Param
@@ -272,6 +273,10 @@ DEFAULTS: dict[str, dict[str, Param]] = {
                          "a_g act: 'paper' on girders and piers only (Eqs. 19-21), "
                          "'consistent' on every mass (train, rails, slab, approach track, "
                          "girders, piers)", "A24", choices=("paper", "consistent")),
+        "apparent_velocity": P(math.inf, "m/s", "apparent velocity of the ground motion "
+                               "along the bridge: support k moves with a delay x_k / c "
+                               "(wave passage, multi-support excitation); inf = uniform "
+                               "ground motion", "A26", infinite=True),
     },
     "solver": {
         "integrator": P("newmark", "-", "Newmark average acceleration or Wilson-theta",
@@ -376,7 +381,7 @@ def _check_value(where: str, spec: Param, value):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{where} must be a number ({spec.unit}), got {value!r}")
         value = float(value)
-        if not math.isfinite(value):
+        if not math.isfinite(value) and not (spec.infinite and value == math.inf):
             raise ParameterError(f"{where} must be a finite number ({spec.unit}), "
                                  f"got {value!r}")
     elif isinstance(default, str):
@@ -418,6 +423,9 @@ def _cross_checks(p: dict) -> None:
     if not s["t_b"] <= s["t_c"] <= s["t_d"]:
         raise ParameterError("seismic.t_b <= seismic.t_c <= seismic.t_d must hold, got "
                             f"{s['t_b']}, {s['t_c']}, {s['t_d']}")
+    if not s["apparent_velocity"] > 0:
+        raise ParameterError("seismic.apparent_velocity must be positive (m/s; inf = "
+                            f"uniform ground motion), got {s['apparent_velocity']}")
     ir = p["irregularity"]
     if ir["wavenumber_min"] >= ir["wavenumber_max"]:
         raise ParameterError("irregularity.wavenumber_min must be below wavenumber_max")

@@ -57,3 +57,21 @@ def modulation_rate(t, s: dict) -> np.ndarray:
     r = np.where(t < tb, 2 * np.clip(t, 0, None) / tb**2 if tb > 0 else 0.0, 0.0)
     r = np.where(t > tc, -s["decay"] * np.exp(-s["decay"] * (t - tc)), r)
     return np.where((t < 0) | (t > td), 0.0, r)
+
+
+def delays(p: dict) -> np.ndarray | None:
+    """Arrival time of the ground motion at every support (abutment 0, the
+    piers, the last abutment), s, relative to support 0: tau_k = x_k / c with
+    x_k = k * span (wave passage along the bridge, docs/assumptions.md A26);
+    None under uniform ground motion (seismic.apparent_velocity = inf)."""
+    c = p["seismic"]["apparent_velocity"]
+    if not np.isfinite(c):
+        return None
+    br = p["bridge"]
+    return np.arange(br["n_spans"] + 1) * br["span"] / c
+
+
+def n_supports(p: dict) -> int | None:
+    """Number of independently moving supports (None: uniform ground motion)."""
+    tau = delays(p)
+    return None if tau is None else len(tau)

@@ -72,8 +72,9 @@ def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> n
     r, dr, rz2 = irregularity_inputs(values)
     static = contacts.W[:, None] * np.asarray(gravity, float)[None, :]
     S = model.seismic_load(contacts.axle_x(t))
-    ag = np.vstack([values.ag["seismic_y"], values.ag["seismic_z"]])
-    inertia = contacts.Mc @ rz2 + contacts.ground_mass[:, None] * ag[1][None, :]
+    ag = contacts.ground(values)
+    inertia = contacts.Mc @ rz2 + contacts.ground_mass[:, None] * contacts.vertical_ground(
+        t, values)
     return ops.L.T @ (Eu @ r + Ev @ dr) - ops.Hz.T @ (static + inertia) + S @ ag
 
 
@@ -102,13 +103,15 @@ def rail_at_contacts(ops, speed: float, u, ud, ua):
     return z, vz, az, y, vy, ay
 
 
-def vertical_contact_force(contacts, ops, u, ud, ua, values, Fz, gravity) -> np.ndarray:
-    """Vertical wheel-rail force on each wheel, compression positive:
+def vertical_contact_force(contacts, ops, u, ud, ua, values, Fz, gravity,
+                           t: float) -> np.ndarray:
+    """Vertical wheel-rail force on each wheel at time t, compression positive:
     Q = W + Mc w'' - Fz, with w'' the wheel's vertical acceleration (with a
-    shaken train, its absolute acceleration: the relative one + a_gz)."""
+    shaken train, its absolute acceleration: the relative one + a_gz, with
+    wave passage the track's quasi-static one at the wheel)."""
     v = contacts.speed
     _, _, rz2 = irregularity_inputs(values)
     wdd = ops.Hz @ ua + 2 * v * (ops.Hz1 @ ud) + v**2 * (ops.Hz2 @ u) + rz2
-    ground = contacts.ground_mass[:, None] * values.ag["seismic_z"][None, :]
+    ground = contacts.ground_mass[:, None] * contacts.vertical_ground(t, values)
     return (contacts.W[:, None] * np.asarray(gravity, float)[None, :] + contacts.Mc @ wdd
             + ground - Fz)

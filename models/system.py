@@ -10,6 +10,7 @@ import os
 from functools import cached_property
 from pathlib import Path
 
+from . import ground
 from .channels import StructureChannels, VehicleChannels, bridge_points, point_matrix
 from .moving_contacts import Axles, Contacts
 from .excitation import Zero
@@ -45,10 +46,12 @@ class StructureSystem:
                                               s["residual_order"], read_dirs)
         else:
             self.structure = self.full
+        self.motion = ground.motion(p, self.full.layout)  # None: uniform ground motion
         self.contacts = Contacts(self.structure, axles, p["train"]["front_gap"],
-                                 p["seismic"]["formulation"] == "consistent")
+                                 p["seismic"]["formulation"] == "consistent", self.motion)
+        qs = None if self.motion is None else self.full.observation @ self.full.quasi_static
         self.structure_channels = StructureChannels(car_sequence(p), self.contacts.W, p,
-                                                    self.points)
+                                                    self.points, qs)
 
     @cached_property
     def duration(self) -> float:
@@ -59,7 +62,7 @@ class StructureSystem:
         return excitation(t, self.contacts.axle_x(t), self.axles.speed)
 
     def zero_values(self, lanes: int, t: float):
-        return self.excite(Zero(lanes), t)
+        return self.excite(Zero(lanes, None if self.motion is None else self.motion.n), t)
 
 
 class System(StructureSystem):

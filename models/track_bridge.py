@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from . import beam
 from .assembly import Assembler
@@ -86,9 +87,11 @@ class Structure:
     slabs: list
     girders: list
     piers: list  # pier i sits under support i + 1 (supports 0 and n are abutments)
-    seismic: np.ndarray  # (n_dof, 2) effective force per unit a_gy, a_gz
+    seismic: np.ndarray  # (n_dof, 2) effective force per unit a_gy, a_gz; with wave
+    # passage (n_dof, 2 G): per unit a_gy of supports 0..G-1, then a_gz of each
     rayleigh: tuple  # (alpha, beta)
     observation: sp.csr_matrix | None = None  # report-point rows, set by System
+    quasi_static: np.ndarray | None = None  # (n_dof, 2 G) influence r_k (wave passage)
 
     @property
     def n_dof(self) -> int:
@@ -214,12 +217,19 @@ def build_structure(p: dict, train_axle_span: float) -> Structure:
     M = asm.matrix("M") + Mb
     K = asm.matrix("K") + Kb
     C = asm.matrix("C") + alpha * Mb + beta * Kb
-    if p["seismic"]["formulation"] == "paper":
-        seismic = -(Mb @ _influence(n, girders + piers))
+    lines = [*rails, *slabs, *girders, *piers]
+    R = None
+    if np.isfinite(p["seismic"]["apparent_velocity"]):  # wave passage
+        R = quasi_static_influence(K.tocsc(), _influence(n, lines),
+                                   _support_groups(n, layout, lines, piers))
+        iota = R
     else:
-        seismic = -(M @ _influence(n, [*rails, *slabs, *girders, *piers]))
+        iota = _influence(n, girders + piers if p["seismic"]["formulation"] == "paper"
+                          else lines)
+    # "paper": the girders' and piers' beam mass only (Mb has no other entries)
+    seismic = -((Mb if p["seismic"]["formulation"] == "paper" else M) @ iota)
     return Structure(M.tocsr(), C.tocsr(), K.tocsr(), layout, rails, slabs, girders,
-                     piers, seismic, (alpha, beta))
+                     piers, seismic, (alpha, beta), quasi_static=R)
 
 
 def _compact(lines) -> None:
@@ -371,3 +381,42 @@ def _influence(n: int, lines) -> np.ndarray:
             d = line.dofs[:, c]
             iota[d[d >= 0], k] = 1.0
     return iota
+
+
+def _support_groups(n: int, layout: Layout, lines, piers) -> np.ndarray:
+    """Support group of every DOF (0 .. n_spans): a pier's DOFs belong to its
+    support, every track-beam node to the nearest support, so the first
+    abutment's bearings and the first approach's subgrade (the CA layer on
+    rigid ground) belong to support 0, the last ones to support n_spans."""
+    group = np.zeros(n, dtype=int)
+    xs = layout.supports
+    for line in lines:
+        ok = line.dofs >= 0
+        if line.dofs.shape[1] == beam.PIER_NODE_DOFS:
+            k = next(i for i, pr in enumerate(piers) if pr is line) + 1
+            group[line.dofs[ok]] = k
+        else:
+            near = np.abs(line.pos[:, None] - xs[None, :]).argmin(axis=1)
+            group[line.dofs[ok]] = np.broadcast_to(near[:, None], line.dofs.shape)[ok]
+    return group
+
+
+def quasi_static_influence(K, iota: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Quasi-static influence vectors of multi-support excitation (n, 2 G):
+    column d G + k is the static displacement of the structure when support
+    group k translates by 1 in direction d (0 lateral, 1 vertical) and the
+    others stay, r_k = -K_ff^-1 K_fg e_k (Chopra, Dynamics of Structures,
+    Sec. 13.5).
+
+    The fixed (ground) DOFs are not assembled, so K_fg is not at hand; but a
+    rigid translation strains no element, so for an element touching the
+    ground K_e,ff iota = -K_e,fg 1: the load -K_fg e_k is the part of
+    K iota on the DOFs next to the ground of group k (only ground-connected
+    elements contribute to K iota).  Summed over the groups, r = iota."""
+    b = K @ iota  # (n, 2): -K_fg 1 of every direction
+    G = int(group.max()) + 1
+    B = np.zeros((K.shape[0], 2 * G))
+    for d in (0, 1):
+        for k in range(G):
+            B[:, d * G + k] = np.where(group == k, b[:, d], 0.0)
+    return spla.splu(sp.csc_matrix(K)).solve(B)

@@ -107,6 +107,9 @@ class SlabTrackBridge(VectorSlave):
     def build(self):
         r = self._r
         p = self.scenario_params()
+        if np.isfinite(p["seismic"]["apparent_velocity"]):  # one ground input per lane
+            raise ValueError("seismic.apparent_velocity (wave passage) is not supported by "
+                             "the SlabTrackBridge FMU yet; run --engine monolithic")
         a = {key: r[self.i_axle[key]] for key, _u, _d in nm.AXLE_DATA}
         # the modal reduction this FMU was built with is in its resources
         self.ssys = StructureSystem(p, axles_from_data(a, p["train"]["speed_kmh"] / 3.6),

@@ -14,13 +14,25 @@ from .values import Values, zeros
 
 
 class Zero:
-    """No excitation (the mean-value run)."""
+    """No excitation (the mean-value run); n_supports: ground accelerations
+    per support (wave passage), else one per lane."""
 
-    def __init__(self, lanes: int = 1):
-        self.lanes = lanes
+    def __init__(self, lanes: int = 1, n_supports: int | None = None):
+        self.lanes, self.n_supports = lanes, n_supports
 
     def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        return zeros(len(x_axles), self.lanes)
+        return zeros(len(x_axles), self.lanes, self.n_supports)
+
+
+def _arrival(t: float, delays) -> np.ndarray | float:
+    """The time of the ground motion at every support, (n_supports, 1): the
+    whole nonstationary process, envelope included, arrives delayed by tau_k
+    (zero before it arrives, as g(t < 0) = 0); t itself when uniform."""
+    return t if delays is None else (t - np.asarray(delays, float))[:, None]
+
+
+def _n_supports(delays) -> int | None:
+    return None if delays is None else len(delays)
 
 
 @dataclass
@@ -33,13 +45,14 @@ class Harmonic:
     phi: np.ndarray
     p_seismic: dict = field(default_factory=dict)
     fade_in: float = 0.0
+    delays: np.ndarray | None = None  # arrival at every support (wave passage), s
 
     @property
     def lanes(self) -> int:
         return self.A.shape[1]
 
     def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        out = zeros(len(x_axles), self.lanes)
+        out = zeros(len(x_axles), self.lanes, _n_supports(self.delays))
         for i, s in enumerate(SOURCES):
             A = self.A[i]
             if not A.any():
@@ -51,9 +64,12 @@ class Harmonic:
                 out.r[s], out.dr[s], out.ddr[s] = faded(
                     t, self.fade_in, A * c, -A * kv * sn, -A * kv**2 * c)
             else:
-                g = seismic.modulation(t, self.p_seismic)
-                gd = seismic.modulation_rate(t, self.p_seismic)
-                ph = self.k[i] * t + self.phi[i]
+                # delayed at support k: g(t - tau_k) A cos(w (t - tau_k) + phi), the
+                # pseudo-excitation times the phase factor exp(-i w tau_k)
+                ts = _arrival(t, self.delays)
+                g = seismic.modulation(ts, self.p_seismic)
+                gd = seismic.modulation_rate(ts, self.p_seismic)
+                ph = self.k[i] * ts + self.phi[i]
                 out.ag[s] = g * A * np.cos(ph)
                 out.dag[s] = A * (gd * np.cos(ph) - g * self.k[i] * np.sin(ph))
         return out
@@ -68,13 +84,14 @@ class Sampled:
     Z: dict
     p_seismic: dict
     fade_in: float = 0.0
+    delays: np.ndarray | None = None  # arrival at every support (wave passage), s
 
     @property
     def lanes(self) -> int:
         return next(iter(self.Z.values())).shape[1]
 
     def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        out = zeros(len(x_axles), self.lanes)
+        out = zeros(len(x_axles), self.lanes, _n_supports(self.delays))
         for s, Z in self.Z.items():
             k = self.k[s]
             if s in TRACK:
@@ -84,9 +101,13 @@ class Sampled:
                     t, self.fade_in, (E @ Z).real, (E @ (kv * Z)).real,
                     (E @ (kv**2 * Z)).real)
             else:
-                g = seismic.modulation(t, self.p_seismic)
-                gd = seismic.modulation_rate(t, self.p_seismic)
-                e = np.exp(1j * k * t)
+                # the sample shifted at support k: a(t - tau_k)
+                ts = _arrival(t, self.delays)
+                g = seismic.modulation(ts, self.p_seismic)
+                gd = seismic.modulation_rate(ts, self.p_seismic)
+                e = np.exp(1j * np.multiply.outer(ts, k))
+                if self.delays is not None:
+                    e = e[:, 0]  # (n_supports, n_k)
                 out.ag[s] = g * (e @ Z).real
                 out.dag[s] = gd * (e @ Z).real + g * (e @ (1j * k[:, None] * Z)).real
         return out

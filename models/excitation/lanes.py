@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..parameters import SOURCES
+from ..seismic import n_supports
 from .generators import Zero
 from .mcm import sample_excitation
 from .pem import PemLane, pem_excitation
@@ -44,7 +45,7 @@ class LaneSet:
         if len(self.samples):
             groups.append((np.arange(i, i + len(self.samples)),
                            sample_excitation(np.asarray(self.samples), p, speed)))
-        return LaneExcitation(groups, len(self))
+        return LaneExcitation(groups, len(self), n_supports(p))
 
     def table(self) -> dict:
         """The integer lane table (the excitation unit's lane parameters)."""
@@ -63,11 +64,12 @@ class LaneSet:
 class LaneExcitation:
     """Lanes of mixed modes: each group evaluated once, scattered to its lanes."""
 
-    def __init__(self, groups, lanes: int):
+    def __init__(self, groups, lanes: int, n_supports: int | None = None):
         self.groups, self.lanes = groups, lanes  # [(lane indices, excitation)]
+        self.n_supports = n_supports  # ground accelerations per support (wave passage)
 
     def __call__(self, t, x_axles, speed):
-        out = Zero(self.lanes)(t, x_axles, speed)
+        out = Zero(self.lanes, self.n_supports)(t, x_axles, speed)
         for idx, gen in self.groups:
             v = gen(t, x_axles, speed)
             for attr in ("r", "dr", "ddr", "ag", "dag"):
@@ -94,4 +96,4 @@ def lane_excitation(p: dict, speed: float, lane: dict) -> LaneExcitation:
     sample = np.flatnonzero(mode == 2)
     if len(sample):
         groups.append((sample, sample_excitation(lane["sample"][sample], p, speed)))
-    return LaneExcitation(groups, L)
+    return LaneExcitation(groups, L, n_supports(p))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..parameters import SOURCES
+from ..seismic import delays
 from ..parameters import TRACK_SOURCES as TRACK
 from .generators import Sampled
 from .grids import grids
@@ -23,4 +24,5 @@ def sample_excitation(sample_ids, p: dict, speed: float) -> Sampled:
             phases = rng.uniform(0.0, 2 * np.pi, n)
             if s in g:
                 Z[s][:, col] = np.sqrt(2 * g[s].variance) * np.exp(1j * phases)
-    return Sampled({s: g[s].k for s in g}, Z, p["seismic"], p["irregularity"]["fade_in"])
+    return Sampled({s: g[s].k for s in g}, Z, p["seismic"], p["irregularity"]["fade_in"],
+                   delays(p))

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..parameters import SOURCES
+from ..seismic import delays
 from ..parameters import TRACK_SOURCES as TRACK
 from .generators import Harmonic
 from .grids import common_time_grid, enabled_sources, grids, source_psd
@@ -69,4 +70,4 @@ def pem_excitation(lanes: list, p: dict, speed: float) -> Harmonic:
             A[i, col] = np.sqrt(gs.variance[lane.j])
             k[i, col] = gs.k[lane.j]
             phi[i, col] = ph
-    return Harmonic(A, k, phi, p["seismic"], p["irregularity"]["fade_in"])
+    return Harmonic(A, k, phi, p["seismic"], p["irregularity"]["fade_in"], delays(p))

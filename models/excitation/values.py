@@ -13,7 +13,9 @@ from ..parameters import TRACK_SOURCES as TRACK
 class Values:
     """Excitation at one instant for a batch: track processes at every axle
     (n_axles, lanes) with first and second time derivatives, and the ground
-    accelerations (lanes,) with their rates."""
+    accelerations with their rates: (lanes,) under uniform ground motion, or
+    (n_supports, lanes), one row per support, with wave passage
+    (seismic.apparent_velocity finite, models.seismic.delays)."""
 
     r: dict
     dr: dict
@@ -23,7 +25,8 @@ class Values:
     _rail: tuple | None = None  # per-contact form, cached by contact.rail_irregularity
 
 
-def zeros(n_axles, lanes) -> Values:
+def zeros(n_axles, lanes, n_supports: int | None = None) -> Values:
     z = lambda: {s: np.zeros((n_axles, lanes)) for s in TRACK}
-    g = lambda: {s: np.zeros(lanes) for s in GROUND}
+    shape = lanes if n_supports is None else (n_supports, lanes)
+    g = lambda: {s: np.zeros(shape) for s in GROUND}
     return Values(z(), z(), z(), g(), g())
