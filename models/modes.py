@@ -97,7 +97,10 @@ def seismic_resonances(system, component: int, floor: float = 0.01,
 
     p = system.p
     s = p["seismic"]
-    groups = [_structure_modal_data(system)]
+    w, zeta, gamma = _structure_modal_data(system)
+    if gamma.shape[1] > 2:  # wave passage: per support; their sum is the rigid translation
+        gamma = gamma.reshape(len(gamma), 2, -1).sum(axis=2)
+    groups = [(w, zeta, gamma)]
     groups += [_car_modal_data(p[t], p["wheel_rail"]["wheel_radius"])
                for t in dict.fromkeys(system.train.car_types)]
     out = []

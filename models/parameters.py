@@ -382,8 +382,8 @@ def _check_value(where: str, spec: Param, value):
             raise ParameterError(f"{where} must be a number ({spec.unit}), got {value!r}")
         value = float(value)
         if not math.isfinite(value) and not (spec.infinite and value == math.inf):
-            raise ParameterError(f"{where} must be a finite number ({spec.unit}), "
-                                 f"got {value!r}")
+            allowed = "a number or inf" if spec.infinite else "a finite number"
+            raise ParameterError(f"{where} must be {allowed} ({spec.unit}), got {value!r}")
     elif isinstance(default, str):
         if not isinstance(value, str):
             raise ParameterError(f"{where} must be a string, got {value!r}")
