@@ -78,7 +78,7 @@ class VehicleChannels:
             ("wheelset_lateral_acc", "wheelset2_y", "m/s^2")]
 
     def __init__(self, port, car_types, lateral_force: bool = True):
-        self.channels, acc, fy, self.cars = [], [], [], []
+        self.channels, acc, fy = [], [], []
         names = list(port.names)
         per_car = port.n // len(car_types) if len(car_types) else 0
         for car, label in _car_labels(car_types):
@@ -89,7 +89,6 @@ class VehicleChannels:
                                              f"{label} car: {dof} acceleration (absolute)",
                                              ground=_direction(dof)))
                 acc.append(car * per_car + names.index(dof))
-                self.cars.append(car)
             if lateral_force:
                 left = 2 * (vehicle.WHEELSETS * car + 1)  # contacts: (left, right) per wheelset
                 self.channels.append(Channel(
@@ -107,19 +106,16 @@ class VehicleChannels:
     def compute(self, a, Fy=None, ag=None) -> np.ndarray:
         """a: port-state accelerations (n, lanes), relative to the ground; Fy:
         lateral force on the rails (n_contacts, lanes); ag: (2, lanes) ground
-        acceleration (lateral, vertical; None: zero), or (2, n_cars, lanes)
-        per car (wave passage: the track's quasi-static acceleration at the
-        car, models.ground).  Returns (n_channels, lanes), accelerations
-        absolute."""
+        acceleration (lateral, vertical; None: zero, or a port in absolute
+        coordinates, wave passage).  Returns (n_channels, lanes),
+        accelerations absolute."""
         out, i, j = [], 0, 0
         for ch in self.channels:
             if ch.name.endswith("lateral_force"):
                 out.append(Fy[self.fy[j]].sum(axis=0))
                 j += 1
             else:
-                per_car = ag is not None and np.ndim(ag) == 3
-                out.append(_absolute(a[self.acc[i]], ch,
-                                     ag[:, self.cars[i]] if per_car else ag))
+                out.append(_absolute(a[self.acc[i]], ch, ag))
                 i += 1
         return np.array(out)
 

@@ -55,10 +55,9 @@ class CoupledSolver:
         self.channels = self.vch.channels + self.sch.channels
         # effective earthquake force on the port's bodies, per unit (a_gy, a_gz)
         self.ground = port_ground_force(port, ssys.p)
-        # with wave passage: the car of every port state (the bodies are shaken
-        # by the track's quasi-static acceleration at their car, models.ground)
+        # with wave passage the rails' quasi-static motion at the contacts
+        # (models.ground); the port's bodies then move in absolute coordinates
         self.motion = ssys.contacts.motion
-        self._car = np.arange(self.nv) // max(1, self.nv // max(1, len(car_types)))
         # the port's coupling matrices, sparse (per car) for the products with L
         self._coupling = tuple(sp.csr_matrix(a) for a in (port.Bu, port.Bv, port.Dv.T,
                                                            port.Dx.T))
@@ -103,7 +102,9 @@ class CoupledSolver:
         r, dr, _ = coupling.irregularity_inputs(values)
         fs = coupling.structure_load(self.sys.structure, self.sys.contacts, t, ops, values,
                                      gravity, pt.Eu, pt.Ev)
-        fv = pt.Bu @ r + pt.Bv @ dr + self.port_ground(t, values)
+        fv = pt.Bu @ r + pt.Bv @ dr
+        if self.motion is None:  # (with wave passage the port is in absolute coordinates)
+            fv = fv + self.ground @ ground_acc(values)
         if f_state is not None:
             fv = fv + pt.Bg @ f_state
             fs = fs + ops.L.T @ (pt.Eg @ f_state)
@@ -121,33 +122,28 @@ class CoupledSolver:
         con, nv, n = self.sys.contacts, self.nv, self.sys.contacts.n
         F = self.rail_forces(X, V, ops, values, f_state)
         u, ud = X[nv:], V[nv:]
-        Q = coupling.vertical_contact_force(con, ops, u, ud, A[nv:], values, F[:n], gravity,
-                                            t)
+        Q = coupling.vertical_contact_force(con, ops, u, ud, A[nv:], values, F[:n], gravity)
         R = self.sys.structure.observe(con.axle_x(t))
         if self.motion is None:
             ag = ground_acc(values)
             return np.vstack([self.vch.compute(A[:nv], F[n:], ag),
                               self.sch.compute(R, u, A[nv:], Q, gravity, ag)])
-        return np.vstack([self.vch.compute(A[:nv], F[n:], self.car_ground(t, values)),
+        # wave passage: the port's accelerations are absolute already
+        return np.vstack([self.vch.compute(A[:nv], F[n:]),
                           self.sch.compute(R, u, A[nv:], Q, gravity, con.ground(values))])
 
-    # ------------------------------------------------------------ ground
-    def car_ground(self, t: float, values) -> np.ndarray:
-        """(2, n_cars, lanes): the lateral and vertical ground acceleration that
-        shakes every car, with wave passage the track's quasi-static one at
-        the car's centre (the mean of its axles)."""
-        x = self.sys.contacts.axle_x(t)
-        centres = x.reshape(-1, vehicle.WHEELSETS).mean(axis=1)
-        return self.motion.at(centres, values)
-
-    def port_ground(self, t: float, values) -> np.ndarray:
-        """Effective earthquake force on the port's bodies (n, lanes)."""
-        if self.motion is None:
-            return self.ground @ ground_acc(values)
-        if not self.ground.any():
-            return np.zeros((self.nv, np.shape(values.ag["seismic_y"])[-1]))
-        a = self.car_ground(t, values)[:, self._car]  # (2, n, lanes)
-        return self.ground[:, 0, None] * a[0] + self.ground[:, 1, None] * a[1]
+    def _with_ground(self, values, t: float, before=None):
+        """Values with the supports' motion and the rails' quasi-static motion
+        at the contacts (wave passage): the ground at rest at t = 0, else
+        integrated over the step from ``before``."""
+        if self.motion is not None:
+            if before is None:
+                self.motion.start(values)
+            else:
+                self.motion.advance(before, values, self.scheme.dt)
+            values.quasi_static = self.motion.contact_inputs(
+                self.sys.contacts.axle_x(t), self.speed, values)
+        return values
 
     # ------------------------------------------------------------ static
     def static_deflection(self, t: float, f_state=None) -> np.ndarray:
@@ -182,7 +178,7 @@ class CoupledSolver:
         X = np.asfortranarray(np.broadcast_to(X, (self.nv + self.ns, lanes)), dtype=float)
         V = np.asfortranarray(np.broadcast_to(V, X.shape), dtype=float)
         M, C, K, ops = self.matrices(0.0)
-        vals = self.sys.excite(excitation, 0.0)
+        vals = self._with_ground(self.sys.excite(excitation, 0.0), 0.0)
         F0 = self.load(0.0, ops, vals, gravity, f_state)
         A = np.asfortranarray(self.factor(M).solve(np.asfortranarray(F0 - C @ V - K @ X)))
         return Step(0.0, X, V, A, F0, ops, vals)
@@ -193,7 +189,7 @@ class CoupledSolver:
         sc = self.scheme
         t1 = st.t + sc.dt
         ops1 = self.sys.contacts.ops(t1)
-        vals1 = self.sys.excite(excitation, t1)
+        vals1 = self._with_ground(self.sys.excite(excitation, t1), t1, st.values)
         F1 = self.load(t1, ops1, vals1, gravity, f_state1)
         up, vp = sc.predict(st.X, st.V, st.A)
         if self._reduced is not None:
@@ -210,8 +206,11 @@ class CoupledSolver:
 
 
 def port_ground_force(port, p: dict) -> np.ndarray:
-    """-M iota of a port's bodies (n, 2) with a shaken train, else zeros."""
-    if p["seismic"]["formulation"] == "consistent":
+    """-M iota of a port's bodies (n, 2) with a shaken train, else zeros (also
+    with wave passage, where the bodies move in absolute coordinates on the
+    rails' absolute motion, models.ground)."""
+    if p["seismic"]["formulation"] == "consistent" and not np.isfinite(
+            p["seismic"]["apparent_velocity"]):
         return vehicle.ground_force(port)
     return np.zeros((port.n, 2))
 

@@ -2,33 +2,35 @@
 excitation, seismic.apparent_velocity finite, docs/assumptions.md A26).
 
 The structure moves in coordinates relative to its quasi-static motion
-``sum_k r_k u_g,k`` (models.track_bridge.quasi_static_influence); its loads
-are ``-M r_k a_g,k`` per support k and direction, with the ground
+``u_qs = sum_k r_k u_g,k`` (models.track_bridge.quasi_static_influence); its
+loads are ``-M r_k a_g,k`` per support k and direction, with the ground
 accelerations of the lanes given per support (Values.ag[s]: (n_supports,
-lanes), models.excitation).  What rides on the track (the train's bodies,
-the wheelsets' moving masses) is shaken by the quasi-static acceleration of
-the track where it is, taken here as the linear interpolation between the
-supports' accelerations along x (constant beyond the end supports: the
-approaches move with the abutments).  Under uniform motion none of this is
-used: the solvers keep their one ground acceleration per lane.
+lanes), models.excitation).  The train rides on the rails' absolute motion:
+the rails' quasi-static motion at the contacts enters the wheel-rail
+contact like a track irregularity, ``r_qs = N(x_c) R u_g`` with its rate
+and second derivative following the contact (N the rails' interpolation,
+the same Hermite rows as the contact operators), and the cars move in
+absolute coordinates (no effective force on their bodies, no ground term
+on the wheelsets' moving masses; their accelerations are absolute as they
+are).  The ground displacement and velocity of every support come from
+integrating its acceleration with the average-acceleration rule, the rule
+of the solver's Newmark scheme, so under a uniform motion the absolute cars
+are the relative ones shifted by u_g step for step.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .track_bridge import line_rows
 
-class SupportMotion:
-    """Interpolation of the supports' ground accelerations along the track."""
 
-    def __init__(self, supports_x):
-        self.x = np.asarray(supports_x, float)
-        self.n = len(self.x)
+class QuasiStatic:
+    """The quasi-static motion of a structure under its supports' motion."""
 
-    def weights(self, x) -> np.ndarray:
-        """(len(x), n_supports): linear hat functions of the supports at x,
-        constant beyond the first and last support."""
-        x = np.asarray(x, float)
-        return np.stack([np.interp(x, self.x, e) for e in np.eye(self.n)], axis=1)
+    def __init__(self, full):
+        self.R = full.quasi_static  # (n_dof, 2 G)
+        self.n = self.R.shape[1] // 2  # supports
+        self.rails = full.rails
 
     def stacked(self, values) -> np.ndarray:
         """(2 n_supports, lanes): lateral accelerations of the supports, then
@@ -40,16 +42,37 @@ class SupportMotion:
             rows.append(np.broadcast_to(a, (self.n, a.shape[-1])) if a.ndim == 1 else a)
         return np.vstack(rows)
 
-    def at(self, x, values) -> np.ndarray:
-        """(2, len(x), lanes): lateral and vertical quasi-static acceleration
-        of the track at positions x."""
-        W = self.weights(x)
-        ag = self.stacked(values)
-        return np.stack([W @ ag[:self.n], W @ ag[self.n:]])
+    def start(self, values) -> None:
+        """The ground at rest at t = 0 (g(0) = 0 at every support)."""
+        a = self.stacked(values)
+        values.ground = (np.zeros_like(a), np.zeros_like(a), a)
+
+    def advance(self, before, values, dt: float) -> None:
+        """Ground displacement and velocity at the end of a step of dt from
+        ``before`` (Values with .ground), by the average-acceleration rule."""
+        u0, v0, a0 = before.ground
+        a1 = self.stacked(values)
+        values.ground = (u0 + dt * v0 + 0.25 * dt**2 * (a0 + a1), v0 + 0.5 * dt * (a0 + a1), a1)
+
+    def contact_inputs(self, x_axles, speed: float, values):
+        """The rails' quasi-static motion at every contact as contact inputs:
+        r = [z; y] (2 n_c, lanes), its rate and the vertical second derivative
+        (n_c, lanes), each following the contact at ``speed``."""
+        u, v, a = values.ground
+        per_side = [line_rows(rail, x_axles, deriv=2) for rail in self.rails]
+        ops = {}
+        for k in ("z", "z1", "z2", "y", "y1", "y2"):
+            rows = [np.einsum("ad,adg->ag", r[k], self.R[d]) for d, r in per_side]
+            ops[k] = np.stack(rows, axis=1).reshape(2 * len(x_axles), -1)  # 2 axle + side
+        moving = lambda c: (ops[c] @ u, ops[c] @ v + speed * (ops[c + "1"] @ u),
+                            ops[c] @ a + 2 * speed * (ops[c + "1"] @ v)
+                            + speed**2 * (ops[c + "2"] @ u))
+        (z, dz, ddz), (y, dy, _) = moving("z"), moving("y")
+        return np.vstack([z, y]), np.vstack([dz, dy]), ddz
 
 
-def motion(p: dict, layout) -> SupportMotion | None:
-    """The support motion of a scenario's structure (None: uniform)."""
+def quasi_static(p: dict, full) -> QuasiStatic | None:
+    """The quasi-static motion of a scenario's structure (None: uniform)."""
     if np.isfinite(p["seismic"]["apparent_velocity"]):
-        return SupportMotion(layout.supports)
+        return QuasiStatic(full)
     return None

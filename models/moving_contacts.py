@@ -114,8 +114,8 @@ class Contacts:
                  motion=None):
         """``shaken``: the wheelsets' vertical inertia takes the effective
         earthquake force (seismic.formulation = "consistent"); ``motion``: the
-        supports' motion with wave passage (models.ground.SupportMotion; None:
-        uniform ground motion)."""
+        quasi-static motion with wave passage (models.ground.QuasiStatic;
+        None: uniform ground motion)."""
         self.motion = motion
         self.structure = structure
         self.axles = axles
@@ -126,7 +126,9 @@ class Contacts:
         self.W = np.repeat(axles.wheel_load, 2)  # per contact
         # vertical mass per contact under a uniform vertical ground
         # translation (m/2 per wheel; the roll part cancels), 0 if not shaken
-        self.ground_mass = (self.Mc @ np.ones(self.n)) * float(shaken)
+        # (and with wave passage, where the wheels follow the rails' absolute
+        # motion, models.ground)
+        self.ground_mass = (self.Mc @ np.ones(self.n)) * float(shaken and motion is None)
 
     def axle_x(self, t: float) -> np.ndarray:
         return self.x0 + self.speed * t
@@ -138,13 +140,6 @@ class Contacts:
         if self.motion is None:
             return np.vstack([values.ag["seismic_y"], values.ag["seismic_z"]])
         return self.motion.stacked(values)
-
-    def vertical_ground(self, t: float, values) -> np.ndarray:
-        """Vertical ground acceleration under every contact, (1 or n, lanes):
-        with wave passage the track's quasi-static one where the wheel is."""
-        if self.motion is None:
-            return values.ag["seismic_z"][None, :]
-        return self.motion.at(np.repeat(self.axle_x(t), 2), values)[1]
 
     def duration(self, rear_gap: float) -> float:
         """Time until the rear axle is ``rear_gap`` beyond the bridge end."""

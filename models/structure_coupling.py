@@ -54,11 +54,17 @@ def structure_block(model, contacts, t: float, Eu, Ev, convective: bool = True):
 
 def irregularity_inputs(values):
     """Per-contact port-input irregularities: r = [rz; ry], r' and rz''
-    (computed once per Values object: a step asks several times)."""
+    (computed once per Values object: a step asks several times); with wave
+    passage plus the rails' quasi-static motion at the contacts
+    (``values.quasi_static``, models.ground), so the wheels follow the
+    rails' absolute motion."""
     cached = getattr(values, "_inputs", None)
     if cached is None:
         rz, ry = contact_mod.rail_irregularity(values)
         cached = (np.vstack([rz[0], ry[0]]), np.vstack([rz[1], ry[1]]), rz[2])
+        qs = getattr(values, "quasi_static", None)
+        if qs is not None:
+            cached = tuple(a + b for a, b in zip(cached, qs))
         values._inputs = cached
     return cached
 
@@ -73,8 +79,9 @@ def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> n
     static = contacts.W[:, None] * np.asarray(gravity, float)[None, :]
     S = model.seismic_load(contacts.axle_x(t))
     ag = contacts.ground(values)
-    inertia = contacts.Mc @ rz2 + contacts.ground_mass[:, None] * contacts.vertical_ground(
-        t, values)
+    inertia = contacts.Mc @ rz2
+    if contacts.motion is None:  # (with wave passage rz2 is the absolute motion)
+        inertia = inertia + contacts.ground_mass[:, None] * ag[1][None, :]
     return ops.L.T @ (Eu @ r + Ev @ dr) - ops.Hz.T @ (static + inertia) + S @ ag
 
 
@@ -103,15 +110,15 @@ def rail_at_contacts(ops, speed: float, u, ud, ua):
     return z, vz, az, y, vy, ay
 
 
-def vertical_contact_force(contacts, ops, u, ud, ua, values, Fz, gravity,
-                           t: float) -> np.ndarray:
-    """Vertical wheel-rail force on each wheel at time t, compression positive:
+def vertical_contact_force(contacts, ops, u, ud, ua, values, Fz, gravity) -> np.ndarray:
+    """Vertical wheel-rail force on each wheel, compression positive:
     Q = W + Mc w'' - Fz, with w'' the wheel's vertical acceleration (with a
-    shaken train, its absolute acceleration: the relative one + a_gz, with
-    wave passage the track's quasi-static one at the wheel)."""
+    shaken train, its absolute acceleration: the relative one + a_gz; with
+    wave passage w'' is absolute, the rails' quasi-static motion in rz2)."""
     v = contacts.speed
     _, _, rz2 = irregularity_inputs(values)
     wdd = ops.Hz @ ua + 2 * v * (ops.Hz1 @ ud) + v**2 * (ops.Hz2 @ u) + rz2
-    ground = contacts.ground_mass[:, None] * contacts.vertical_ground(t, values)
+    ground = contacts.ground_mass[:, None] * values.ag["seismic_z"][None, :] if \
+        contacts.motion is None else 0.0
     return (contacts.W[:, None] * np.asarray(gravity, float)[None, :] + contacts.Mc @ wdd
             + ground - Fz)

@@ -46,7 +46,7 @@ class StructureSystem:
                                               s["residual_order"], read_dirs)
         else:
             self.structure = self.full
-        self.motion = ground.motion(p, self.full.layout)  # None: uniform ground motion
+        self.motion = ground.quasi_static(p, self.full)  # None: uniform ground motion
         self.contacts = Contacts(self.structure, axles, p["train"]["front_gap"],
                                  p["seismic"]["formulation"] == "consistent", self.motion)
         qs = None if self.motion is None else self.full.observation @ self.full.quasi_static

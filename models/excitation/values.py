@@ -23,6 +23,11 @@ class Values:
     ag: dict
     dag: dict
     _rail: tuple | None = None  # per-contact form, cached by contact.rail_irregularity
+    # wave passage (models.ground, set by the solver): the supports' (u, v, a),
+    # each (2 n_supports, lanes), and the rails' quasi-static motion at the
+    # contacts as contact inputs (r, r', rz'')
+    ground: tuple | None = None
+    quasi_static: tuple | None = None
 
 
 def zeros(n_axles, lanes, n_supports: int | None = None) -> Values:
