@@ -203,27 +203,31 @@ def test_slow_wave_moves_the_bridge_not_the_train_on_the_first_approach(uniform_
 
 
 @pytest.mark.slow
-def test_pem_against_mcm_with_a_slow_wave():
+def test_pem_against_mcm_with_a_slow_wave_while_the_train_crosses():
     """PEM SD(t) against the SD of N MCM samples (the same discretised
-    process, delayed per support) on the bridge channels, lateral ground
-    motion, c = 100 m/s: z = (SD_MCM / SD_PEM - 1) sqrt(2N) within 4.5 at
-    every kept instant after the ramp (the sampling error of a sample SD;
-    see tests/test_pem_mcm.py)."""
-    n_mcm = 160
+    processes, delayed per support), c = 100 m/s, both ground components,
+    the car crossing the bridge (front axle 10 m before it at t = 0, on it
+    from 0.7 s): z = (SD_MCM / SD_PEM - 1) sqrt(2N) within 4.5 at every kept
+    instant after the ramp, for the bridge channels and the car's (the
+    sampling error of a sample SD; see tests/test_pem_mcm.py)."""
+    n_mcm = 100
     p = params(apparent_velocity=SLOW_WAVE)
-    p["pem"].update(n_seismic=12, sources=("seismic_y",))
+    p["pem"]["n_seismic"] = 8
+    p["train"]["front_gap"] = 10.0
     system = System(p)
     speed = system.axles.speed
     plan, _ = ex.pem_plan(p, speed)
+    n = len(plan)
     exc = ex.LaneSet(0, plan, range(n_mcm)).excitation(p, speed)
-    res = Monolithic(system).run(exc, np.zeros(len(plan) + n_mcm), out_every=25, t_end=2.5)
+    res = Monolithic(system).run(exc, np.zeros(n + n_mcm), out_every=25, t_end=3.5)
     late = res.time > 1.4  # the ramp over at every support (0.5 s + 0.4 s delay)
-    worst = 0.0
-    for name in ("girder_mid_lateral_acc", "girder_end_lateral_acc", "pier_top_lateral_acc",
-                 "pier_top_lateral_disp", "motor_carbody_lateral_acc"):
-        v = res.values[res.names.index(name)][late]
-        pem = np.sqrt((v[:, 0:len(plan):2] ** 2 + v[:, 1:len(plan):2] ** 2).sum(axis=1))
-        mcm = np.sqrt((v[:, len(plan):] ** 2).mean(axis=1))
-        z = (mcm / pem - 1.0) * np.sqrt(2 * n_mcm)
-        worst = max(worst, np.abs(z).max())
-    assert worst < 4.5
+    assert system.contacts.on_bridge(res.time[late]).all()
+    worst = {}
+    for i, name in enumerate(res.names):
+        v = res.values[i][late]
+        pem = np.sqrt((v[:, 0:n:2] ** 2 + v[:, 1:n:2] ** 2).sum(axis=1))
+        mcm = np.sqrt((v[:, n:] ** 2).mean(axis=1))
+        ok = pem > 1e-3 * pem.max()
+        worst[name] = np.abs((mcm[ok] / pem[ok] - 1.0) * np.sqrt(2 * n_mcm)).max()
+    print({k: round(float(z), 2) for k, z in worst.items()})
+    assert max(worst.values()) < 4.5, worst
