@@ -126,9 +126,8 @@ class Contacts:
         self.W = np.repeat(axles.wheel_load, 2)  # per contact
         # vertical mass per contact under a uniform vertical ground
         # translation (m/2 per wheel; the roll part cancels), 0 if not shaken
-        # (and with wave passage, where the wheels follow the rails' absolute
-        # motion, models.ground)
-        self.ground_mass = (self.Mc @ np.ones(self.n)) * float(shaken and motion is None)
+        # (unused with wave passage: the wheels follow the rails' absolute motion)
+        self.ground_mass = (self.Mc @ np.ones(self.n)) * float(shaken)
 
     def axle_x(self, t: float) -> np.ndarray:
         return self.x0 + self.speed * t
