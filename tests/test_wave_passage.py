@@ -56,6 +56,17 @@ def test_apparent_velocity_must_be_positive(value):
         params(apparent_velocity=value)
 
 
+def test_combinations_not_supported_are_refused_in_one_line():
+    with pytest.raises(ParameterError, match="seismic.formulation"):
+        params(apparent_velocity=SLOW_WAVE, formulation="paper")
+    from railquake.master.run import check_engine
+
+    with pytest.raises(ParameterError, match="--engine monolithic"):
+        check_engine(params(apparent_velocity=SLOW_WAVE), "cosim")
+    check_engine(params(apparent_velocity=SLOW_WAVE), "monolithic")
+    check_engine(params(), "cosim")
+
+
 def test_infinite_velocity_is_uniform():
     p = params()
     assert p["seismic"]["apparent_velocity"] == np.inf
