@@ -106,8 +106,9 @@ class VehicleChannels:
     def compute(self, a, Fy=None, ag=None) -> np.ndarray:
         """a: port-state accelerations (n, lanes), relative to the ground; Fy:
         lateral force on the rails (n_contacts, lanes); ag: (2, lanes) ground
-        acceleration (lateral, vertical; None: zero).  Returns (n_channels,
-        lanes), accelerations absolute."""
+        acceleration (lateral, vertical; None: zero, or a port in absolute
+        coordinates, wave passage).  Returns (n_channels, lanes),
+        accelerations absolute."""
         out, i, j = [], 0, 0
         for ch in self.channels:
             if ch.name.endswith("lateral_force"):
@@ -172,9 +173,13 @@ def _components(points) -> list:
 class StructureChannels:
     """Bridge accelerations/displacements and vertical wheel-rail forces."""
 
-    def __init__(self, car_types, wheel_load, p: dict, points: list = BRIDGE_POINTS):
+    def __init__(self, car_types, wheel_load, p: dict, points: list = BRIDGE_POINTS,
+                 quasi_static=None):
         """car_types: from the rear; wheel_load: static load per contact (N);
-        points: (name, unit, ..., derivative order) of the report points."""
+        points: (name, unit, ..., derivative order) of the report points;
+        quasi_static: with wave passage, the points' rows over the support
+        accelerations (n_points, 2 n_supports), the quasi-static acceleration
+        R r_k at each point (models.track_bridge.quasi_static_influence)."""
         k = report_span(p)
         self.order = np.array([pt[-1] for pt in points])
         self.channels = [Channel(n, u, f"span {k}: {n.replace('_', ' ')}"
@@ -199,13 +204,16 @@ class StructureChannels:
         for i, ch in enumerate(self.channels[:len(points)]):
             if ch.ground is not None:
                 self.ground_rows[i, ch.ground] = 1.0
+        if quasi_static is not None:  # the acceleration points' quasi-static motion
+            self.ground_rows = np.asarray(quasi_static, float) * (self.order == 2)[:, None]
 
     def compute(self, R, u, a, Q, gravity, ag=None) -> np.ndarray:
         """R: report-point rows over the structure coordinates (at this
         instant); u, a: displacement/acceleration (n, lanes), relative to the
         ground; Q: vertical wheel-rail forces (n_contacts, lanes), static part
         included for lanes with gravity (gravity: (lanes,) 0/1); ag: (2,
-        lanes) ground acceleration (None: zero).  Accelerations absolute."""
+        lanes) ground acceleration, with wave passage (2 n_supports, lanes)
+        per support (None: zero).  Accelerations absolute."""
         disp, acc = R @ u, R @ a
         if ag is not None:
             acc = acc + self.ground_rows @ np.asarray(ag, float)

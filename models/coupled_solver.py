@@ -55,6 +55,9 @@ class CoupledSolver:
         self.channels = self.vch.channels + self.sch.channels
         # effective earthquake force on the port's bodies, per unit (a_gy, a_gz)
         self.ground = port_ground_force(port, ssys.p)
+        # with wave passage the rails' quasi-static motion at the contacts
+        # (models.ground); the port's bodies then move in absolute coordinates
+        self.motion = ssys.contacts.motion
         # the port's coupling matrices, sparse (per car) for the products with L
         self._coupling = tuple(sp.csr_matrix(a) for a in (port.Bu, port.Bv, port.Dv.T,
                                                            port.Dx.T))
@@ -99,7 +102,9 @@ class CoupledSolver:
         r, dr, _ = coupling.irregularity_inputs(values)
         fs = coupling.structure_load(self.sys.structure, self.sys.contacts, t, ops, values,
                                      gravity, pt.Eu, pt.Ev)
-        fv = pt.Bu @ r + pt.Bv @ dr + self.ground @ ground_acc(values)
+        fv = pt.Bu @ r + pt.Bv @ dr
+        if self.motion is None:  # (with wave passage the port is in absolute coordinates)
+            fv = fv + self.ground @ ground_acc(values)
         if f_state is not None:
             fv = fv + pt.Bg @ f_state
             fs = fs + ops.L.T @ (pt.Eg @ f_state)
@@ -119,9 +124,26 @@ class CoupledSolver:
         u, ud = X[nv:], V[nv:]
         Q = coupling.vertical_contact_force(con, ops, u, ud, A[nv:], values, F[:n], gravity)
         R = self.sys.structure.observe(con.axle_x(t))
-        ag = ground_acc(values)
-        return np.vstack([self.vch.compute(A[:nv], F[n:], ag),
-                          self.sch.compute(R, u, A[nv:], Q, gravity, ag)])
+        if self.motion is None:
+            ag = ground_acc(values)
+            return np.vstack([self.vch.compute(A[:nv], F[n:], ag),
+                              self.sch.compute(R, u, A[nv:], Q, gravity, ag)])
+        # wave passage: the port's accelerations are absolute already
+        return np.vstack([self.vch.compute(A[:nv], F[n:]),
+                          self.sch.compute(R, u, A[nv:], Q, gravity, con.ground(values))])
+
+    def _with_ground(self, values, t: float, before=None):
+        """Values with the supports' motion and the rails' quasi-static motion
+        at the contacts (wave passage): the ground at rest at t = 0, else
+        integrated over the step from ``before``."""
+        if self.motion is not None:
+            if before is None:
+                self.motion.start(values)
+            else:
+                self.motion.advance(before, values, self.scheme.dt)
+            values.quasi_static = self.motion.contact_inputs(
+                self.sys.contacts.axle_x(t), self.speed, values)
+        return values
 
     # ------------------------------------------------------------ static
     def static_deflection(self, t: float, f_state=None) -> np.ndarray:
@@ -156,7 +178,7 @@ class CoupledSolver:
         X = np.asfortranarray(np.broadcast_to(X, (self.nv + self.ns, lanes)), dtype=float)
         V = np.asfortranarray(np.broadcast_to(V, X.shape), dtype=float)
         M, C, K, ops = self.matrices(0.0)
-        vals = self.sys.excite(excitation, 0.0)
+        vals = self._with_ground(self.sys.excite(excitation, 0.0), 0.0)
         F0 = self.load(0.0, ops, vals, gravity, f_state)
         A = np.asfortranarray(self.factor(M).solve(np.asfortranarray(F0 - C @ V - K @ X)))
         return Step(0.0, X, V, A, F0, ops, vals)
@@ -167,7 +189,7 @@ class CoupledSolver:
         sc = self.scheme
         t1 = st.t + sc.dt
         ops1 = self.sys.contacts.ops(t1)
-        vals1 = self.sys.excite(excitation, t1)
+        vals1 = self._with_ground(self.sys.excite(excitation, t1), t1, st.values)
         F1 = self.load(t1, ops1, vals1, gravity, f_state1)
         up, vp = sc.predict(st.X, st.V, st.A)
         if self._reduced is not None:
@@ -184,8 +206,11 @@ class CoupledSolver:
 
 
 def port_ground_force(port, p: dict) -> np.ndarray:
-    """-M iota of a port's bodies (n, 2) with a shaken train, else zeros."""
-    if p["seismic"]["formulation"] == "consistent":
+    """-M iota of a port's bodies (n, 2) with a shaken train, else zeros (also
+    with wave passage, where the bodies move in absolute coordinates on the
+    rails' absolute motion, models.ground)."""
+    if p["seismic"]["formulation"] == "consistent" and not np.isfinite(
+            p["seismic"]["apparent_velocity"]):
         return vehicle.ground_force(port)
     return np.zeros((port.n, 2))
 

@@ -110,9 +110,13 @@ def crossing_time(layout, x0_rear: float, speed: float, rear_gap: float) -> floa
 class Contacts:
     """Contact geometry and wheelset terms of a train on a structure."""
 
-    def __init__(self, structure, axles: Axles, front_gap: float, shaken: bool = False):
+    def __init__(self, structure, axles: Axles, front_gap: float, shaken: bool = False,
+                 motion=None):
         """``shaken``: the wheelsets' vertical inertia takes the effective
-        earthquake force (seismic.formulation = "consistent")."""
+        earthquake force (seismic.formulation = "consistent"); ``motion``: the
+        quasi-static motion with wave passage (models.ground.QuasiStatic;
+        None: uniform ground motion)."""
+        self.motion = motion
         self.structure = structure
         self.axles = axles
         self.x0 = start_positions(structure.layout, axles, front_gap)  # (n_axles,)
@@ -122,10 +126,19 @@ class Contacts:
         self.W = np.repeat(axles.wheel_load, 2)  # per contact
         # vertical mass per contact under a uniform vertical ground
         # translation (m/2 per wheel; the roll part cancels), 0 if not shaken
+        # (unused with wave passage: the wheels follow the rails' absolute motion)
         self.ground_mass = (self.Mc @ np.ones(self.n)) * float(shaken)
 
     def axle_x(self, t: float) -> np.ndarray:
         return self.x0 + self.speed * t
+
+    def ground(self, values) -> np.ndarray:
+        """The ground accelerations the structure's seismic load multiplies:
+        (2, lanes) lateral and vertical, or with wave passage (2 n_supports,
+        lanes) per support (models.ground)."""
+        if self.motion is None:
+            return np.vstack([values.ag["seismic_y"], values.ag["seismic_z"]])
+        return self.motion.stacked(values)
 
     def duration(self, rear_gap: float) -> float:
         """Time until the rear axle is ``rear_gap`` beyond the bridge end."""
