@@ -2,14 +2,15 @@
 
 * Against closed forms: the variance of a base-excited oscillator's
   absolute and relative acceleration under the Clough-Penzien spectrum,
-  integral of |H|^2 S by scipy.integrate.quad, for a set of modes like the
-  quick case's bridge and car modes: 32 adaptive bins within 1 % for the
-  bridge's modes and 5 % for the cars' soft modes, where 32 linear bins
-  are off by more than 10 % (100 % at the 3.09 Hz lateral mode).
+  integral of |H|^2 S by scipy.integrate.quad, for the resonances the quick
+  case's modal model lists (lateral and vertical ground motion): 32
+  adaptive bins within 3 % for every mode and frame, 48 within 2 %, where 32
+  linear bins are off by more than 10 % (100 % at the 3.09 Hz lateral mode).
 * Against the converged linear grid on a small bridge (2 spans, one car,
   ground motion only, monolithic): the peak PEM SD of every report channel
-  with 32 adaptive bins against 200 linear ones (the quick scenario's
-  figures, by bench/seismic_grid_study.py, are in docs/verification.md).
+  with 32 and with 48 adaptive bins within the issue's 2 % of 200 linear
+  ones (the quick scenario's figures, by bench/seismic_grid_study.py, are
+  in docs/verification.md).
 """
 from __future__ import annotations
 
@@ -24,8 +25,10 @@ from railquake.models import seismic
 from railquake.models.parameters import defaults
 
 G = sys.modules["railquake.models.excitation.grids"]
-MODES = [(0.42, 0.12), (0.91, 0.33), (3.09, 0.067), (5.18, 0.039), (5.47, 0.048),
-         (10.54, 0.030), (14.06, 0.028), (30.93, 0.059)]  # (Hz, zeta), the quick case's
+# (Hz, zeta) of models.modes.seismic_resonances for the quick scenario
+LATERAL = [(0.38, 0.165), (0.42, 0.121), (0.91, 0.329), (1.05, 0.312), (3.09, 0.067),
+           (5.18, 0.039), (10.08, 0.159), (10.54, 0.030), (14.06, 0.028), (15.41, 0.187)]
+VERTICAL = [(0.75, 0.347), (0.84, 0.231), (5.47, 0.048), (5.53, 0.047), (30.93, 0.059)]
 
 
 def _h2(w, wn, z, frame):
@@ -34,35 +37,46 @@ def _h2(w, wn, z, frame):
     return (1 + (2 * z * r) ** 2) / den if frame == "absolute" else r**4 / den
 
 
-def _errors(k, dk, s):
+def _errors(k, dk, s, modes):
     out = []
-    for f, z in MODES:
+    for f, z in modes:
         wn = 2 * np.pi * f
         for frame in ("absolute", "relative"):
             fn = lambda w: seismic.psd("y", w, s) * _h2(w, wn, z, frame)  # noqa: E731
             exact, _ = integrate.quad(fn, 0, 2 * np.pi * s["f_max"], points=[wn], limit=500)
             out.append((fn(k) * dk).sum() / exact - 1)
-    return np.abs(out)
+    return np.abs(out).reshape(len(modes), 2)  # (mode, absolute / relative)
 
 
-def test_adaptive_bins_integrate_every_resonance():
+@pytest.mark.parametrize("modes", [LATERAL, VERTICAL], ids=["lateral", "vertical"])
+def test_adaptive_bins_integrate_every_resonance(modes):
     s = defaults()["seismic"]
     hi = 2 * np.pi * s["f_max"]
-    k, dk = G.adaptive_bins(MODES, hi, 32)
-    e = _errors(k, dk, s).reshape(len(MODES), 2)  # (mode, absolute / relative)
-    print("adaptive 32, % per mode (absolute, relative):", np.round(100 * e, 2).tolist())
-    stiff = np.array([f > 2.0 for f, _ in MODES])
-    assert e[stiff].max() < 0.01  # the bridge's modes: measured 0.73 %
-    # a soft car mode's absolute acceleration follows the broad ground
-    # spectrum above it, which the even background carries: measured 4.6 %
-    assert e[~stiff].max() < 0.05
-    kl, dkl = G._bins(0.0, hi, 32, "linear")
-    assert _errors(kl, dkl, s).max() > 0.10  # what the linear grid misses
-    # the ground's own variance
+    ground = lambda w: seismic.shape(w, s)  # noqa: E731
     total, _ = integrate.quad(lambda w: seismic.psd("y", w, s), 0, hi, limit=500)
-    # the ground's own variance: measured 1.3 % (the midpoint rule in u)
-    assert (seismic.psd("y", k, s) * dk).sum() == pytest.approx(total, rel=0.015)
-    assert np.all(np.diff(k) > 0) and np.all(dk > 0) and k[-1] < hi
+    for n, tol in ((32, 0.03), (48, 0.02)):
+        k, dk = G.adaptive_bins(modes, hi, n, ground)
+        e = _errors(k, dk, s, modes)
+        print(f"adaptive {n}, % per mode (absolute, relative):", np.round(100 * e, 2).tolist())
+        # measured: 32 bins 2.84 % (the 0.38 Hz car sway, absolute), 48 bins 1.64 %
+        assert e.max() < tol
+        # the ground's own variance: measured 0.07 %
+        assert (seismic.psd("y", k, s) * dk).sum() == pytest.approx(total, rel=0.002)
+        assert np.all(np.diff(k) > 0) and np.all(dk > 0) and k[-1] < hi
+    kl, dkl = G._bins(0.0, hi, 32, "linear")
+    assert _errors(kl, dkl, s, modes).max() > 0.10  # what the linear grid misses
+
+
+def test_adaptive_bins_resolve_a_resonance_however_narrow():
+    """A 1e-3-damped mode: the table follows its angle, so the bins still
+    integrate its response (the quad reference with the pole as a break point)."""
+    s = defaults()["seismic"]
+    hi = 2 * np.pi * s["f_max"]
+    modes = [(4.0, 1e-3)]
+    k, dk = G.adaptive_bins(modes, hi, 32, lambda w: seismic.shape(w, s))
+    assert _errors(k, dk, s, modes).max() < 0.01  # measured 0.17 %
+    kl, dkl = G._bins(0.0, hi, 32, "linear")
+    assert _errors(kl, dkl, s, modes).max() > 0.5  # the linear grid misses it (99 %)
 
 
 def test_linear_grid_is_the_default_and_adaptive_needs_no_option_elsewhere():
@@ -95,16 +109,20 @@ def _peak_sd(p, system):
     return dict(zip(res.names, np.sqrt((res.values ** 2).sum(axis=2)).max(axis=1)))
 
 
-def test_adaptive_32_against_linear_200_on_a_small_bridge(small):
+def _grid(p, kind, n):
+    return {**p, "pem": {**p["pem"], "n_seismic": n, "seismic_grid": kind}}
+
+
+def test_adaptive_32_and_48_against_linear_200_on_a_small_bridge(small):
     p, system = small
-    ref = _peak_sd({**p, "pem": {**p["pem"], "n_seismic": 200, "seismic_grid": "linear"}},
-                   system)
-    ada = _peak_sd({**p, "pem": {**p["pem"], "n_seismic": 32, "seismic_grid": "adaptive"}},
-                   system)
-    err = {n: abs(ada[n] / ref[n] - 1) for n in ref if ref[n] > 1e-9}
-    worst = max(err, key=err.get)
-    print("adaptive 32 vs linear 200:", {n: f"{100 * e:.2f}%" for n, e in err.items()})
-    assert err[worst] < TOL, (worst, err[worst])
-
-
-TOL = 0.04  # issue 12 asks for 2 %: not reached, measured 3.9 % (docs/verification.md)
+    ref = _peak_sd(_grid(p, "linear", 200), system)
+    worst = {}
+    for n in (32, 48):
+        ada = _peak_sd(_grid(p, "adaptive", n), system)
+        err = {c: abs(ada[c] / ref[c] - 1) for c in ref if ref[c] > 1e-9}
+        worst[n] = max(err.items(), key=lambda item: item[1])
+        print(f"adaptive {n} vs linear 200:", {c: f"{100 * e:.2f}%" for c, e in err.items()})
+    # issue 12: within 2 % (measured 1.4 % and 0.8 %, docs/verification.md)
+    assert all(e < 0.02 for _, e in worst.values()), worst
+    lin = _peak_sd(_grid(p, "linear", 32), system)
+    assert max(abs(lin[c] / ref[c] - 1) for c in ref if ref[c] > 1e-9) > 0.10  # it can fail

@@ -37,8 +37,10 @@ def _bins(lo: float, hi: float, n: int, spacing: str):
     return centres, np.diff(edges)
 
 
-BACKGROUND = 0.5  # share of the adaptive seismic bins spread evenly over the band
-TABLE = 400001  # points of the tabulated bin distribution
+BACKGROUND = 0.5  # share of the adaptive seismic bins not given to the resonances
+EVEN = 0.5  # share of that background spread evenly (the rest follows the ground PSD)
+TABLE = 20001  # points of the tabulated bin distribution, evenly over the band
+TABLE_RES = 2001  # and in the angle of each resonance (resolves any half-width)
 
 
 def seismic_bins(source: str, p: dict):
@@ -49,41 +51,76 @@ def seismic_bins(source: str, p: dict):
     hi = 2 * np.pi * sm["f_max"]
     if pem["seismic_grid"] == "linear":
         return _bins(0.0, hi, pem["n_seismic"], "linear")
-    return adaptive_bins(_resonances(p, GROUND.index(source)), hi, pem["n_seismic"])
+    return adaptive_bins(_resonances(p, GROUND.index(source)), hi, pem["n_seismic"],
+                         lambda w: seismic.shape(w, sm))
 
 
-def adaptive_bins(resonances, hi: float, n: int, background: float = BACKGROUND):
-    """n bins over 0 .. hi (rad/s) placed by the resonances (f Hz, zeta).
+def adaptive_bins(resonances, hi: float, n: int, ground, background: float = BACKGROUND,
+                  even: float = EVEN):
+    """n bins over 0 .. hi (rad/s) placed by the resonances (f Hz, zeta) and
+    the ground spectrum ``ground(w)`` (any scale).
 
     The bins are equal shares of the density
 
-        rho(w) = background / hi + (1 - background) / N * sum_r L_r(w),
+        rho(w) = (1 - background) / N sum_r S(w) D_r(w) / |S D_r|
+                 + background ((1 - even) S(w) / |S| + even / hi),
 
-    L_r the Cauchy (Lorentzian) density of centre w_r and half-width
-    zeta_r w_r, normalized on the band: |H|^2 of a mode has that shape and
-    half-power width, so every resonance gets an equal share of the bins,
-    concentrated where its response is, and the rest covers the band evenly
-    (the ground spectrum, quasi-static response).  In the stretched variable
-    u = F(w) (F the distribution of rho) the bins are even; bin j has its
-    centre at u = (j + 1/2) / n and the width 1 / (n rho(w_j)) there, so
-    sum_j S(w_j) |H(w_j)|^2 width_j is the midpoint rule in u, exact for an
-    integrand proportional to rho (the linear grid is the case rho =
-    1 / hi).  Widths are the weights of the bins' variances S width, as on
-    the linear grid, and sum to hi up to the rule's error.  Without
-    resonances: the linear grid."""
-    res = [(2 * np.pi * f, max(z, 1e-4) * 2 * np.pi * f) for f, z in resonances]
+    |.| the integral over the band, S the ground PSD and D_r(w) = 1 / ((1 -
+    x^2)^2 + (2 zeta_r x)^2), x = w / w_r: S D_r is the shape of the
+    variance density of mode r's response to the ground (the base-excited
+    oscillator, half-power width 2 zeta_r w_r), so every resonance gets an
+    equal share of half the bins, placed where its response is.  The other
+    half is the background: one half of it follows the ground spectrum
+    (the quasi-static response and what the modal list misses inside the
+    ground's band), the other half is even (responses whose gain grows with
+    frequency: the relative frame, the upper end of the band where S is
+    small).  In the stretched variable u = F(w) (F the distribution of rho)
+    the bins are even; bin j has its centre at u = (j + 1/2) / n and the
+    width 1 / (n rho(w_j)) there, so sum_j S(w_j) |H(w_j)|^2 width_j is the
+    midpoint rule in u, exact for an integrand proportional to rho (the
+    linear grid is the case rho = 1 / hi).  Widths are the weights of the
+    bins' variances S width, as on the linear grid.  Without resonances:
+    the linear grid."""
+    res = [(2 * np.pi * f, max(z, 1e-4)) for f, z in resonances]
     if not res or n < 2:
         return _bins(0.0, hi, n, "linear")
-    w = np.linspace(0.0, hi, TABLE)
-    rho = np.full_like(w, background / hi)
-    cdf = background * w / hi
-    share = (1 - background) / len(res)
-    for wr, b in res:
-        a0, a1 = np.arctan(-wr / b), np.arctan((hi - wr) / b)
-        rho += share * b / ((w - wr) ** 2 + b**2) / (a1 - a0)
-        cdf += share * (np.arctan((w - wr) / b) - a0) / (a1 - a0)
-    k = np.interp((np.arange(n) + 0.5) / n, cdf, w)
-    return k, 1.0 / (n * np.interp(k, w, rho))
+    w = _table(res, hi)
+    S = ground(w)
+    rho = (background * (even * _unit(np.ones_like(w), w) + (1 - even) * _unit(S, w))
+           + (1 - background) / len(res) * sum(_unit(S * _oscillator(w, wr, z), w)
+                                                for wr, z in res))
+    cdf = _trapezoid(rho, w)
+    k = np.interp((np.arange(n) + 0.5) / n * cdf[-1], cdf, w)
+    return k, cdf[-1] / (n * np.interp(k, w, rho))
+
+
+def _oscillator(w, wr: float, zeta: float):
+    """D_r of adaptive_bins: |H|^2 of a base-excited oscillator's relative
+    displacement, times wr^4."""
+    x = w / wr
+    return 1.0 / ((1 - x**2) ** 2 + (2 * zeta * x) ** 2)
+
+
+def _table(res, hi: float):
+    """Points over 0 .. hi: even, plus even in the angle arctan((w - w_r) /
+    b_r) of every resonance (b_r its half-power half-width), so the table
+    resolves a resonance however narrow."""
+    pts = [np.linspace(0.0, hi, TABLE)]
+    for wr, z in res:
+        b = z * wr
+        theta = np.linspace(np.arctan(-wr / b), np.arctan((hi - wr) / b), TABLE_RES)
+        pts.append(wr + b * np.tan(theta))
+    return np.unique(np.clip(np.concatenate(pts), 0.0, hi))
+
+
+def _unit(q, w):
+    """q scaled to integrate to 1 over the table w."""
+    return q / _trapezoid(q, w)[-1]
+
+
+def _trapezoid(y, x):
+    """Cumulative trapezoid integral of y over x, starting at 0."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))])
 
 
 _RESONANCES: dict = {}
