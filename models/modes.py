@@ -79,7 +79,7 @@ def all_frequencies(system) -> dict:
 
 
 def seismic_resonances(system, component: int, floor: float = 0.01,
-                       max_zeta: float = 0.5) -> list:
+                       max_zeta: float = 0.5, cars: bool = True) -> list:
     """The resonances a ground acceleration in direction ``component`` (0
     lateral, 1 vertical) excites in the seismic band: (f Hz, damping ratio)
     of the structure modes of the solvers' modal model (models.reduced, or
@@ -92,14 +92,15 @@ def seismic_resonances(system, component: int, floor: float = 0.01,
     (zeta <= max_zeta: a broader one is resolved by the even background).
     Damping ratios from the modal damping phi^T C phi / (2 w): the
     structure's C is not proportional (track dampers), its diagonal is the
-    usual estimate of the half-power width 2 zeta f."""
+    usual estimate of the half-power width 2 zeta f.  ``cars = False``: the
+    structure's modes only."""
     from . import seismic
 
     p = system.p
     s = p["seismic"]
     groups = [_structure_modal_data(system)]
     groups += [_car_modal_data(p[t], p["wheel_rail"]["wheel_radius"])
-               for t in dict.fromkeys(system.train.car_types)]
+               for t in dict.fromkeys(system.train.car_types) if cars]
     out = []
     for w, zeta, gamma in groups:
         f = w / (2 * np.pi)

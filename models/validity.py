@@ -14,6 +14,16 @@ words a user understands; stored as the root attributes ``valid`` and
   error passes 1 % and the response there is under-resolved.  In the
   co-simulation the units exchange their coupling forces once per
   cosim.step, which is checked the same way.
+* **Seismic frequency grid.** An even (``pem.seismic_grid = "linear"``)
+  grid whose bins are wider than the half-power bandwidth 2 zeta f of a
+  structure mode the ground excites (models.modes.seismic_resonances)
+  misestimates that mode's response: for a resonance of that width the
+  sum over bins is off by up to 9 % of its variance when the bin is as
+  wide as the bandwidth, and by more for wider bins (the issue-12 case:
+  2.5 Hz bins, 0.4 Hz bandwidth, SDs 23-32 % low).  The cars' modes on
+  rigid track are not checked: their 0.4 Hz sway modes are narrower than
+  the 200 bins that are converged (docs/verification.md), so they carry
+  little of the response.
 """
 from __future__ import annotations
 
@@ -50,6 +60,36 @@ def resolution(p: dict, engine: str) -> list:
     return notes
 
 
+def seismic_grid(p: dict) -> list:
+    """A linear ground-motion grid coarser than a structure mode's
+    half-power bandwidth (the paper's combined form: its common grid)."""
+    from .excitation.grids import common_time_grid, structure_resonances
+    from .parameters import GROUND_SOURCES
+
+    pem, sm = p["pem"], p["seismic"]
+    if (not sm["enabled"] or not set(pem["sources"]) & set(GROUND_SOURCES)
+            or (pem["combine"] != "paper" and pem["seismic_grid"] != "linear")):
+        return []
+    if pem["combine"] == "paper":
+        key = "pem.n_irregularity"
+        w, dw = common_time_grid(p, p["train"]["speed_kmh"] / 3.6)
+        band = (w[-1] + dw[-1] / 2 - (w[0] - dw[0] / 2)) / (2 * np.pi)
+    else:
+        key, band = "pem.n_seismic", sm["f_max"]
+    n = pem[key.split(".")[1]]
+    width = band / n
+    coarse = sorted((2 * z * f, f) for f, z in structure_resonances(p) if width > 2 * z * f)
+    if not coarse:
+        return []
+    bw, f = coarse[0]
+    more = f" (and {len(coarse) - 1} more)" if len(coarse) > 1 else ""
+    return [f"seismic grid too coarse: {key} = {n} gives {width:.4g} Hz bins, wider than "
+            f"the {bw:.4g} Hz half-power bandwidth of the {f:.3g} Hz structure mode the "
+            f"ground excites{more}; its response is misestimated (by up to 9 % of its "
+            f"variance at equal widths, more for wider bins): use {key} >= "
+            f"{int(np.ceil(band / bw))} or pem.seismic_grid = \"adaptive\""]
+
+
 def unloading(stats: dict) -> list:
     """stats: channel -> {"max_estimate": ..., "mcm_max": ...} (either may be
     missing) for the wheel-load decrement channels."""
@@ -71,4 +111,4 @@ def unloading(stats: dict) -> list:
 
 def check(p: dict, engine: str, stats: dict) -> list:
     """All notes (empty: nothing contradicts the model's assumptions)."""
-    return resolution(p, engine) + unloading(stats)
+    return resolution(p, engine) + seismic_grid(p) + unloading(stats)

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,3 +127,27 @@ def test_adaptive_32_and_48_against_linear_200_on_a_small_bridge(small):
     assert all(e < 0.02 for _, e in worst.values()), worst
     lin = _peak_sd(_grid(p, "linear", 32), system)
     assert max(abs(lin[c] / ref[c] - 1) for c in ref if ref[c] > 1e-9) > 0.10  # it can fail
+
+
+def test_validity_flags_a_linear_grid_coarser_than_a_structure_mode():
+    """models.validity.seismic_grid on the quick scenario, whose narrowest
+    structure mode the ground excites is 5.18 Hz with zeta 0.0386 (0.3996 Hz
+    half-power bandwidth): 100 bins of 0.4 Hz are flagged, 101 are not, the
+    adaptive grid is not checked.  The 9 % of the note: a Lorentzian of
+    half-width b summed over bins of width 2 b, its centre between two bins
+    (Poisson summation: pi sinh(a) / (cosh(a) - cos(c)), a = 2 pi b / width)."""
+    from railquake.master.scenario import load
+    from railquake.models import validity
+
+    p = load(Path(__file__).resolve().parent.parent / "scenarios" / "quick.toml").params
+    for n, kind, flagged in ((16, "linear", True), (100, "linear", True),
+                             (101, "linear", False), (16, "adaptive", False)):
+        p["pem"].update(n_seismic=n, seismic_grid=kind)
+        notes = validity.seismic_grid(p)
+        assert bool(notes) == flagged, (n, kind, notes)
+        assert not notes or ("pem.n_seismic >= 101" in notes[0] and "5.18 Hz" in notes[0])
+    b = 1.0
+    j = np.arange(-200000, 200000)
+    for offset, sign in ((0.0, 1), (0.5, -1)):  # a bin on the centre / the centre between two
+        total = (2 * b / ((2 * b * (j + offset)) ** 2 + b**2)).sum()
+        assert total / np.pi - 1 == pytest.approx(sign * (0.090 if sign > 0 else 0.083), abs=5e-4)

@@ -126,9 +126,10 @@ def _trapezoid(y, x):
 _RESONANCES: dict = {}
 
 
-def _resonances(p: dict, component: int) -> list:
-    """models.modes.seismic_resonances of the scenario's system, computed once
-    per process and scenario (building the system costs seconds; the modal
+def _resonances(p: dict, component: int, cars: bool = True) -> list:
+    """models.modes.seismic_resonances of the scenario's system (``cars``:
+    with the cars' modes, else the structure's only), computed once per
+    process and scenario (building the system costs seconds; the modal
     model comes from its disk cache)."""
     import json
 
@@ -139,8 +140,15 @@ def _resonances(p: dict, component: int) -> list:
                      sort_keys=True, default=str)
     if key not in _RESONANCES:
         system = System(p)
-        _RESONANCES[key] = [seismic_resonances(system, c) for c in (0, 1)]
-    return _RESONANCES[key][component]
+        _RESONANCES[key] = {c: [seismic_resonances(system, i, cars=c) for i in (0, 1)]
+                            for c in (True, False)}
+    return _RESONANCES[key][cars][component]
+
+
+def structure_resonances(p: dict) -> list:
+    """(f Hz, zeta) of the structure modes lateral or vertical ground motion
+    excites (models.modes.seismic_resonances without the cars)."""
+    return sorted(set(_resonances(p, 0, cars=False) + _resonances(p, 1, cars=False)))
 
 
 def source_psd(source: str, k, p: dict) -> np.ndarray:
