@@ -3,14 +3,16 @@ scenario under ground motion only (the irregularity sources off), for the
 grids given, against the first one (monolithic engine, one batch).
 
 Usage:  python bench/seismic_grid_study.py [--scenario scenarios/quick.toml]
-            linear:400 linear:200 adaptive:32 ...
-Prints a markdown table of the deviations from the first grid.
+            [--set train.speed_kmh=200 ...] linear:400 linear:200 adaptive:32 ...
+Prints a markdown table of the deviations from the first grid (``--set``
+changes scenario values, given as TOML values).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +37,14 @@ def peak_sd(p, system) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="scenarios/quick.toml")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     ap.add_argument("grids", nargs="+", help="kind:n, e.g. linear:200 adaptive:32")
     args = ap.parse_args()
     base = load(args.scenario).params
+    for item in args.set:
+        key, value = item.split("=", 1)
+        section, name = key.split(".")
+        base[section][name] = tomllib.loads(f"v = {value}")["v"]
     base["pem"]["sources"] = ("seismic_y", "seismic_z")
     system = System(base)
     out = {}

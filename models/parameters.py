@@ -301,8 +301,8 @@ DEFAULTS: dict[str, dict[str, Param]] = {
         "grid": P("log", "-", "irregularity grid spacing in Omega: log or linear",
                   "A19", choices=("log", "linear")),
         "seismic_grid": P("linear", "-", "seismic frequency bins: evenly spaced over "
-                          "0 .. f_max, or placed by the half-power widths of the modes the "
-                          "ground excites plus an even background", "A25",
+                          "0 .. f_max, or placed by the response of the modes the ground "
+                          "excites plus a background (half the ground PSD, half even)", "A25",
                           choices=("linear", "adaptive")),
         "sources": P(SOURCES, "-", "sources to include", "docs/architecture.md, PEM"),
         "kappa": P(3.0, "-", "kappa of Eq. 30", "paper 7.2", lo=0.0),
