@@ -70,12 +70,12 @@ def seismic_grid(p: dict) -> list:
     if (not sm["enabled"] or not set(pem["sources"]) & set(GROUND_SOURCES)
             or (pem["combine"] != "paper" and pem["seismic_grid"] != "linear")):
         return []
-    if pem["combine"] == "paper":
-        key = "pem.n_irregularity"
+    if pem["combine"] == "paper":  # its common grid, whatever pem.seismic_grid says
+        key, other = "pem.n_irregularity", 'pem.combine = "independent"'
         w, dw = common_time_grid(p, p["train"]["speed_kmh"] / 3.6)
         band = (w[-1] + dw[-1] / 2 - (w[0] - dw[0] / 2)) / (2 * np.pi)
     else:
-        key, band = "pem.n_seismic", sm["f_max"]
+        key, other, band = "pem.n_seismic", 'pem.seismic_grid = "adaptive"', sm["f_max"]
     n = pem[key.split(".")[1]]
     width = band / n
     coarse = sorted((2 * z * f, f) for f, z in structure_resonances(p) if width > 2 * z * f)
@@ -87,7 +87,7 @@ def seismic_grid(p: dict) -> list:
             f"the {bw:.4g} Hz half-power bandwidth of the {f:.3g} Hz structure mode the "
             f"ground excites{more}; its response is misestimated (by up to 9 % of its "
             f"variance at equal widths, more for wider bins): use {key} >= "
-            f"{int(np.ceil(band / bw))} or pem.seismic_grid = \"adaptive\""]
+            f"{int(np.ceil(band / bw))} or {other}"]
 
 
 def unloading(stats: dict) -> list:

@@ -133,7 +133,8 @@ def test_validity_flags_a_linear_grid_coarser_than_a_structure_mode():
     """models.validity.seismic_grid on the quick scenario, whose narrowest
     structure mode the ground excites is 5.18 Hz with zeta 0.0386 (0.3996 Hz
     half-power bandwidth): 100 bins of 0.4 Hz are flagged, 101 are not, the
-    adaptive grid is not checked.  The 9 % of the note: a Lorentzian of
+    adaptive grid is not checked; the paper's combined form is checked on its
+    common grid.  The 9 % of the note: a Lorentzian of
     half-width b summed over bins of width 2 b, its centre between two bins
     (Poisson summation: pi sinh(a) / (cosh(a) - cos(c)), a = 2 pi b / width)."""
     from railquake.master.scenario import load
@@ -146,6 +147,10 @@ def test_validity_flags_a_linear_grid_coarser_than_a_structure_mode():
         notes = validity.seismic_grid(p)
         assert bool(notes) == flagged, (n, kind, notes)
         assert not notes or ("pem.n_seismic >= 101" in notes[0] and "5.18 Hz" in notes[0])
+    p["pem"]["combine"] = "paper"  # its common grid: 16 bins over 0.33-83.3 Hz
+    notes = validity.seismic_grid(p)
+    assert notes and "pem.n_irregularity = 16 gives 5.188 Hz bins" in notes[0]
+    assert 'pem.combine = "independent"' in notes[0]
     b = 1.0
     j = np.arange(-200000, 200000)
     for offset, sign in ((0.0, 1), (0.5, -1)):  # a bin on the centre / the centre between two
