@@ -33,13 +33,8 @@ from railquake.models.parameters import ParameterError, resolve
 from railquake.models.system import System
 from railquake.models.track_bridge import _influence, build_structure, quasi_static_influence
 
-OVER = {"train": {"n_trailers": 0, "n_motor_cars": 1, "speed_kmh": 50.0, "front_gap": 80.0},
-        "bridge": {"n_spans": 2, "span": 20.0, "pier_height": 8.0},
-        "irregularity": {"enabled": False},
-        "seismic": {"t_b": 0.5, "t_c": 50.0, "t_d": 60.0, "formulation": "consistent"},
-        "pem": {"n_seismic": 40, "sources": ["seismic_y", "seismic_z"]},
-        "approach": {"margin": 5.0},
-        "solver": {"dt": 2e-3}, "cosim": {"step": 2e-3}, "run": {"output_every": 5}}
+from test_seismic import OVER  # noqa: E402  (the 2-span case of the seismic tests)
+
 SLOW_WAVE = 100.0  # m/s: 0.2 s from pier to pier, 0.6 rad at 0.5 Hz, 3.8 rad at 3 Hz
 
 
