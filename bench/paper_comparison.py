@@ -6,7 +6,8 @@ Usage:  python bench/paper_comparison.py [--results results/paper]
 Reads what the studies of scenarios/paper/ wrote (``pem_mcm.h5``, the sweep
 folders ``speeds/`` and ``irregularity_only/`` with their reports) and
 ``times.txt`` (``make paper`` writes the commit and each study's wall time
-there), puts our numbers next to the paper's (Zeng et al. 2015, Tables 3-4,
+there) and, if present, ``notes.md`` (the runner's remarks on how the studies
+were run, quoted under the provenance table), puts our numbers next to the paper's (Zeng et al. 2015, Tables 3-4,
 the peak PSDs and DVFs quoted in Secs. 7.3-7.5), and copies the figures it
 refers to.  A study that has not finished is reported as missing; its
 finished sweep cases are used.  Only reads the results.
@@ -213,6 +214,9 @@ def section_provenance(folder: Path, tm: dict) -> list:
             "one BLAS thread per worker: CPU time); wall hours: the study's command, "
             "two workers.", ""]
     out += table(["study", "what ran", "engine", "engine hours", "wall hours"], rows) + [""]
+    notes = folder / "notes.md"  # what the person who ran the studies has to say
+    if notes.exists():
+        out += [notes.read_text().strip(), ""]
     return out
 
 

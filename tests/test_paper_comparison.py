@@ -35,6 +35,7 @@ def test_paper_comparison_reads_the_studies(tmp_path):
                     "pem", "monolithic", workers=1, progress=False, log=lambda *a: None)
     write_study_report(res / "speeds", res / "speeds" / "report")
     (res / "times.txt").write_text("commit abc1234\nspeeds 10\nspeeds 5\n")
+    (res / "notes.md").write_text("Run on a shared machine.\n")
 
     doc = tmp_path / "docs" / "paper_comparison.md"
     text = _module().write(res, doc, tmp_path / "docs" / "figures" / "paper")
@@ -44,7 +45,7 @@ def test_paper_comparison_reads_the_studies(tmp_path):
         assert f"## {head}" in text
     assert "`abc1234`" in text and "| speeds | 2 of 2 cases" in text
     assert "| 0.00417 |" in text  # 10 + 5 s of wall time, in hours
-    assert "`irregularity_only/` was not run." in text
+    assert "`irregularity_only/` was not run." in text and "Run on a shared machine." in text
     with h5py.File(res / "pem_mcm.h5", "r") as f:  # the numbers are the file's
         sd = float(f["channels/girder_mid_lateral_acc/sd"][:].max())
         mcm = float(f["mcm/girder_mid_lateral_acc"].attrs["sd_max"])
