@@ -118,13 +118,15 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     """A real SIGINT to `railquake run` with a process pool: exit code 130, the
     file still opens with complete = false, --resume completes it."""
     toml = tmp_path / "small.toml"
-    toml.write_text(scenario({("run", "lanes"): 4}).text)
+    # 20 batches of 4 lanes: after the first one there is far more work left
+    # than the poll below takes to see it, even on a loaded machine
+    toml.write_text(scenario({("run", "lanes"): 4, ("pem", "n_irregularity"): 8}).text)
     out = tmp_path / "cli.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
            "--method", "pem", "--workers", "2", "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
-    while time.time() < deadline:  # wait for the first finished batch
+    while time.time() < deadline and proc.poll() is None:  # the first finished batch
         time.sleep(0.5)
         try:
             with h5py.File(partial_path(out), "r", locking=False) as f:
@@ -132,6 +134,7 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
                     break
         except (OSError, KeyError):
             pass
+    assert proc.poll() is None, "the run ended before the first batch was seen"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
