@@ -256,8 +256,10 @@ def section_table3(path: Path) -> list:
             "size in both; its value depends on the whole distribution of the peaks, "
             "not on the method, and the paper's values are one realization of it.", "",
             "The check the paper's Figs. 3-5 make, in numbers: the peak SD of the MCM "
-            f"samples against PEM (sampling error of an SD about {se:.1f} % here), and the "
-            "share of the samples whose extremes lie inside the PEM bounds of Eq. 30:", ""]
+            f"samples against PEM (sampling error of an SD about {se:.1f} % here; the "
+            "peak over time of a sample SD is biased upward by a few of those, being the "
+            "largest of many noisy values), and the share of the samples whose extremes "
+            "lie inside the PEM bounds of Eq. 30:", ""]
     out += table(["channel", "PEM peak SD", "MCM peak SD", "MCM / PEM - 1",
                   "samples inside the Eq. 30 bounds"], check_rows) + [""]
     return out
@@ -392,7 +394,11 @@ CAUSES = """## What we know of the differences
 * **Independent sources against Eq. 28.**  The paper's single sum adds the
   cross terms of independent processes (docs/verification.md, "Eq. 28"):
   wheel-rail forces up to +38 %, carbody roll +35 %, carbody vertical -8 %.
-  Our PEM agrees with our MCM in the independent form (Sec. 7.2 above).
+  Our MCM samples the independent processes; set against it (Sec. 7.2
+  above) the independent-form PEM is within a few sampling errors on most
+  channels.  Where it is not (the table says), the difference is open: on
+  the paper case the bogie vertical acceleration's PEM peak SD is above the
+  MCM one by more than the sampling error; not explained yet.
 * **Bogie and wheel-rail frequencies.**  The paper's bogie DVFs follow the
   wheelbase filter f = v / (n L_i); ours show, in addition, a band at
   40-45 Hz where the wheel-rail vertical force peaks too, which we take to
@@ -401,8 +407,15 @@ CAUSES = """## What we know of the differences
   parameter of the paper explains it and none was tuned.
 * **Frames.**  Our accelerations are absolute (docs/results.md); the paper's
   are presumably relative to the ground.  For the girder the difference is
-  2-3 %; for the carbody it is the ground acceleration itself where the
-  bridge does not move the train.
+  2-3 %.  For the carbody under the paper's formulation (the train gets no
+  ground force, so its relative motion ignores the ground) the absolute
+  channel adds the whole ground acceleration: that is where carbody DVFs
+  at the ground spectrum's 2-2.3 Hz and carbody PSD peaks above the paper's
+  in Sec. 7.3 come from; Sec. 7.5 (no earthquake) is not affected.
+* **The girder under irregularities alone.**  Our girder vertical PSD peaks
+  in the 30-45 Hz band (the wheel-rail band above) where the paper's
+  strongest DVF is the girder's 5-8 Hz mode, and our peak is above the
+  paper's Fig. 16 value; not explained yet.
 * **The earthquake on the train.**  The paper's studies apply the ground
   forces to girders and piers only (Eqs. 19-21, `seismic.formulation =
   "paper"`, as the scenarios here do); a user's scenario gets the
