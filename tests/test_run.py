@@ -124,7 +124,11 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     out = tmp_path / "cli.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
            "--method", "pem", "--workers", "2", "--out", str(out), "--quiet"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    # SIGINT as in a user's shell: a child inherits an ignored SIGINT (from a
+    # pool worker's set-up earlier in the test process), and Python then
+    # installs no KeyboardInterrupt handler
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:  # the first finished batch
         time.sleep(0.5)

@@ -229,7 +229,11 @@ def test_cosim_coarse_step_and_ctrl_c_with_one_worker(tmp_path):
     out = tmp_path / "c.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--method", "pem",
            "--workers", "1", "--quiet", "--out", str(out)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    # SIGINT as in a user's shell: a child inherits an ignored SIGINT (from a
+    # pool worker's set-up earlier in the test process), and Python then
+    # installs no KeyboardInterrupt handler
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 600
     while time.time() < deadline and proc.poll() is None:
         time.sleep(0.5)
