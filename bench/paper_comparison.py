@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from railquake.master.report import ReportError, check, inside_fraction  # noqa: E402
 from railquake.master.study_report import case_stats, load_study  # noqa: E402
+from railquake.master.summary import batch_times  # noqa: E402
 
 # ------------------------------------------------------------------ the paper's numbers
 # Table 3: VR1 (%) of the MCM extremes at the sample sizes, and the CPU times (h).
@@ -134,20 +135,8 @@ def settings(text: str, extra: dict | None = None) -> str:
     return ", ".join(parts)
 
 
-def engine_seconds(path: Path) -> dict:
-    """Engine time of the PEM and MCM batches of a file (/raw/batch_seconds)."""
-    with h5py.File(path, "r") as f:
-        if "raw/batch_seconds" not in f:
-            return {}
-        sec = f["raw/batch_seconds"][:]
-        pem, mcm = f["raw/batch_pem_lanes"][:], f["raw/batch_samples"][:]
-        return {"pem": float(sec[pem > 0].sum()), "mcm": float(sec[mcm > 0].sum()),
-                "samples": int(mcm.sum()), "pairs": int(pem.sum() // 2),
-                "engine": str(f.attrs["engine"])}
-
-
 def sweep_seconds(folder: Path) -> float:
-    return sum(engine_seconds(p).get("pem", 0.0) for p in folder.glob("*.h5"))
+    return sum(batch_times(p).get("pem", 0.0) for p in folder.glob("*.h5"))
 
 
 def finished(path: Path) -> bool:
@@ -203,7 +192,7 @@ def section_provenance(folder: Path, tm: dict) -> list:
         else:
             with h5py.File(path, "r") as f:
                 text, engine = str(f.attrs["scenario"]), str(f.attrs["engine"])
-            es = engine_seconds(path)
+            es = batch_times(path)
             state = "complete" if finished(path) else "NOT complete"
             rows.append((study, f"{state}; {settings(text)}", engine,
                          fmt((es.get("pem", 0) + es.get("mcm", 0)) / 3600, 3),
@@ -224,7 +213,7 @@ def section_table3(path: Path) -> list:
     out = ["## Sec. 7.2: PEM against MCM (Table 3, Figs. 3-5)", ""]
     if not finished(path):
         return out + [f"`{path.name}` is missing or not complete: not compared.", ""]
-    es = engine_seconds(path)
+    es = batch_times(path)
     rows, check_rows = [], []
     with h5py.File(path, "r") as f:
         n_s, text = int(f.attrs["n_samples"]), str(f.attrs["scenario"])

@@ -71,19 +71,28 @@ def print_summary(path, wall: float | None = None) -> None:
         print(line)
 
 
-def batch_time_lines(path) -> list:
-    """Engine time of the PEM and MCM batches (``/raw/batch_seconds``)."""
+def batch_times(path) -> dict:
+    """Engine seconds of a file's PEM and MCM batches (``/raw/batch_seconds``),
+    with what they computed; empty for a file written before it was kept."""
     with h5py.File(path, "r") as f:
         if "raw/batch_seconds" not in f:
-            return []
+            return {}
         sec = f["raw/batch_seconds"][:]
         pem, mcm = f["raw/batch_pem_lanes"][:], f["raw/batch_samples"][:]
+        engine = str(f.attrs.get("engine", ""))
+    return {"pem": float(sec[pem > 0].sum()), "mcm": float(sec[mcm > 0].sum()),
+            "pairs": int(pem.sum() // 2), "samples": int(mcm.sum()), "engine": engine}
+
+
+def batch_time_lines(path) -> list:
+    """The summary's line on the engine time of the batches."""
+    t = batch_times(path)
     parts = []
-    if pem.sum():
-        parts.append(f"PEM {sec[pem > 0].sum():.1f} s for {pem.sum() // 2} pseudo-excitations")
-    if mcm.sum():
-        parts.append(f"MCM {sec[mcm > 0].sum():.1f} s for {mcm.sum()} samples "
-                     f"({sec[mcm > 0].sum() / mcm.sum():.2f} s per sample)")
+    if t.get("pairs"):
+        parts.append(f"PEM {t['pem']:.1f} s for {t['pairs']} pseudo-excitations")
+    if t.get("samples"):
+        parts.append(f"MCM {t['mcm']:.1f} s for {t['samples']} samples "
+                     f"({t['mcm'] / t['samples']:.2f} s per sample)")
     return [f"engine time of the batches: {'; '.join(parts)}"] if parts else []
 
 
