@@ -1,7 +1,7 @@
 """docs/paper_comparison.md from the results of ``make paper`` (issue 9).
 
 Usage:  python bench/paper_comparison.py [--results results/paper]
-            [--out docs/paper_comparison.md] [--figures docs/figures/paper]
+            [--out docs/paper_comparison.md] [--figures docs/figures/paper] [--keep]
 
 Reads what the studies of scenarios/paper/ wrote (``pem_mcm.h5``, the sweep
 folders ``speeds/`` and ``irregularity_only/`` with their reports) and
@@ -11,6 +11,11 @@ were run, quoted under the provenance table), puts our numbers next to the paper
 the peak PSDs and DVFs quoted in Secs. 7.3-7.5), and copies the figures it
 refers to.  A study that has not finished is reported as missing; its
 finished sweep cases are used.  Only reads the results.
+
+``--keep`` is for studies run at different times (``make paper`` is many
+hours): a study absent from the results folder keeps its sections and its
+row of the provenance table, with the commit they were made at, from the
+document being replaced, instead of being reported as not run.
 """
 from __future__ import annotations
 
@@ -167,26 +172,29 @@ def label(name: str) -> str:
 
 
 # ------------------------------------------------------------------ sections
-def section_provenance(folder: Path, tm: dict) -> list:
+def section_provenance(folder: Path, tm: dict, kept: dict) -> list:
     out = ["## How these numbers were made", ""]
     rows = []
-    for study, what in (("pem_mcm", "pem_mcm.h5"), ("speeds", "speeds"),
-                        ("irregularity_only", "irregularity_only")):
+    commit = f"`{tm.get('commit', 'unknown')}`"
+    for study, what in STUDIES.items():
         path = folder / what
+        if study in kept:
+            rows.append(kept[study]["row"])
+            continue
         if not path.exists():
-            rows.append((study, "not run", "-", "-", "-"))
+            rows.append((study, "-", "not run", "-", "-", "-"))
             continue
         if path.is_dir():
             try:
                 st = load_study(path)
             except ReportError as e:
-                rows.append((study, f"no finished case ({e})", "-", "-", "-"))
+                rows.append((study, commit, f"no finished case ({e})", "-", "-", "-"))
                 continue
             man = st["manifest"]
             n = len(man["cases"])
             extra = {k: v[0] for k, v in man["values"].items() if len(v) == 1}
             done = f"{len(st['cases'])} of {n} cases"
-            rows.append((study, f"{done}; {settings(man['scenario'], extra)}",
+            rows.append((study, commit, f"{done}; {settings(man['scenario'], extra)}",
                          man["engine"], fmt(sweep_seconds(path) / 3600, 3),
                          fmt(float(tm[study]) / 3600, 3) if study in tm else "-"))
         else:
@@ -194,15 +202,17 @@ def section_provenance(folder: Path, tm: dict) -> list:
                 text, engine = str(f.attrs["scenario"]), str(f.attrs["engine"])
             es = batch_times(path)
             state = "complete" if finished(path) else "NOT complete"
-            rows.append((study, f"{state}; {settings(text)}", engine,
+            rows.append((study, commit, f"{state}; {settings(text)}", engine,
                          fmt((es.get("pem", 0) + es.get("mcm", 0)) / 3600, 3),
                          fmt(float(tm[study]) / 3600, 3) if study in tm else "-"))
-    out += [f"Results of commit `{tm.get('commit', 'unknown')}` "
-            "(`times.txt` of the results folder), on the project's 2-core machine.",
-            "Engine hours: the sum of the batches' engine time (`/raw/batch_seconds`, "
-            "one BLAS thread per worker: CPU time); wall hours: the study's command, "
-            "two workers.", ""]
-    out += table(["study", "what ran", "engine", "engine hours", "wall hours"], rows) + [""]
+    out += ["On the project's 2-core machine; commit: the one the results were made at "
+            "(`times.txt` of the results folder).  Engine hours: the sum of the batches' "
+            "engine time (`/raw/batch_seconds`, one BLAS thread per worker: CPU time); "
+            "wall hours: the study's command, two workers."
+            + ("  Kept from the previous version of this document (their results are not "
+               f"in `{folder}`): {', '.join(kept)}." if kept else ""), ""]
+    out += table(["study", "commit", "what ran", "engine", "engine hours", "wall hours"],
+                 rows) + [""]
     notes = folder / "notes.md"  # what the person who ran the studies has to say
     if notes.exists():
         out += [notes.read_text().strip(), ""]
@@ -424,23 +434,78 @@ def _copy(src: Path, figures: Path, dest: Path) -> str | None:
         else str(target)
 
 
-def write(folder: Path, dest: Path, figures: Path) -> str:
+# The studies, their results in the folder, and the headings of their sections.
+STUDIES = {"pem_mcm": "pem_mcm.h5", "speeds": "speeds", "irregularity_only": "irregularity_only"}
+SECTIONS = {"pem_mcm": ("## Sec. 7.2", "## Sec. 7.3"), "speeds": ("## Sec. 7.4",),
+            "irregularity_only": ("## Sec. 7.5",)}
+
+
+def kept_studies(folder: Path, old: Path) -> dict:
+    """Per study absent from ``folder``: its sections (heading to the next
+    heading) and its provenance row, with its commit, from the document ``old``."""
+    if not old.exists():
+        return {}
+    blocks, head = {}, None
+    for line in old.read_text().splitlines():
+        if line.startswith("## "):
+            head = line
+            blocks[head] = []
+        if head:
+            blocks[head].append(line)
+    commit = "`unknown`"  # a document from before the commit column said it once
+    for line in blocks.get("## How these numbers were made", []):
+        if line.startswith("Results of commit `"):
+            commit = "`" + line.split("`")[1] + "`"
+    kept = {}
+    for study, what in STUDIES.items():
+        if (folder / what).exists():
+            continue
+        row = next((r for r in (_cells(line) for line in
+                                blocks.get("## How these numbers were made", []))
+                    if r and r[0] == study), None)
+        sections = [b for h, b in blocks.items() if h.startswith(SECTIONS[study])]
+        if row is None or len(sections) != len(SECTIONS[study]) or row[-4] == "not run":
+            continue  # not there, or not run then either
+        if len(row) == 5:
+            row = [row[0], commit] + row[1:]
+        kept[study] = {"row": tuple(row), "sections": sections}
+    return kept
+
+
+def _cells(line: str) -> list:
+    return [c.strip() for c in line.strip().strip("|").split("|")] \
+        if line.startswith("| ") else []
+
+
+def _figures(folder: Path, figures: Path, dest: Path) -> list:
+    out = []
+    for stem in ("vr1", "psd_girder_mid", "psd_trailer_carbody",
+                 "mcm_trailer_carbody_lateral_acc", "mcm_girder_mid_lateral_acc"):
+        fig = _copy(folder / "pem_mcm_report" / f"{stem}.png", figures, dest)
+        if fig:
+            out += [f"![{stem}]({fig})", ""]
+    return out
+
+
+def write(folder: Path, dest: Path, figures: Path, keep: bool = False) -> str:
     tm = times(folder)
+    kept = kept_studies(folder, dest) if keep else {}
+
+    def section(study, make):  # the kept section, in the order of SECTIONS, or a new one
+        return kept[study]["sections"].pop(0) if study in kept else make()
+
     parts = ["# The paper's studies, reproduced (Zeng et al. 2015, Sec. 7)", "",
              "Written by `bench/paper_comparison.py` from the results of `make paper` "
              f"(`{folder}`).  Every number of ours below is read from those files; the "
              "paper's are from its Tables 3-4 and the values its text quotes for the "
              "figures.", ""]
-    parts += section_provenance(folder, tm)
-    parts += section_table3(folder / "pem_mcm.h5")
-    for stem in ("vr1", "psd_girder_mid", "psd_trailer_carbody",
-                 "mcm_trailer_carbody_lateral_acc", "mcm_girder_mid_lateral_acc"):
-        fig = _copy(folder / "pem_mcm_report" / f"{stem}.png", figures, dest)
-        if fig:
-            parts += [f"![{stem}]({fig})", ""]
-    parts += section_sec73(folder / "pem_mcm.h5", folder / "speeds")
-    parts += section_speeds(folder / "speeds", figures, dest)
-    parts += section_table4(folder / "irregularity_only", figures, dest)
+    parts += section_provenance(folder, tm, kept)
+    parts += section("pem_mcm", lambda: section_table3(folder / "pem_mcm.h5")
+                     + _figures(folder, figures, dest))
+    parts += section("pem_mcm", lambda: section_sec73(folder / "pem_mcm.h5", folder / "speeds"))
+    parts += section("speeds", lambda: section_speeds(folder / "speeds", figures, dest))
+    parts += section("irregularity_only",
+                     lambda: section_table4(folder / "irregularity_only", figures, dest))
     parts += [CAUSES]
     text = "\n".join(parts)
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -456,9 +521,12 @@ def main() -> None:
     ap.add_argument("--out", default="docs/paper_comparison.md", type=Path)
     ap.add_argument("--figures", default=None, type=Path,
                     help="where the figures go (default: figures/paper next to --out)")
+    ap.add_argument("--keep", action="store_true",
+                    help="a study not in --results keeps its sections from the --out "
+                         "document being replaced (studies run at different commits)")
     args = ap.parse_args()
     figures = args.figures or args.out.parent / "figures" / "paper"
-    write(args.results, args.out, figures)
+    write(args.results, args.out, figures, keep=args.keep)
     print(f"{args.out}: written from {args.results}")
 
 

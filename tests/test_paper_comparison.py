@@ -4,6 +4,7 @@ numbers, and a study that has not run is reported as such."""
 from __future__ import annotations
 
 import importlib.util
+import shutil
 from pathlib import Path
 
 import h5py
@@ -43,7 +44,7 @@ def test_paper_comparison_reads_the_studies(tmp_path):
     assert doc.read_text() == text
     for head in ("Sec. 7.2", "Sec. 7.3", "Sec. 7.4", "Sec. 7.5", "What we know"):
         assert f"## {head}" in text
-    assert "`abc1234`" in text and "| speeds | 2 of 2 cases" in text
+    assert "| speeds | `abc1234` | 2 of 2 cases" in text
     assert "| 0.00417 |" in text  # 10 + 5 s of wall time, in hours
     assert "`irregularity_only/` was not run." in text and "Run on a shared machine." in text
     with h5py.File(res / "pem_mcm.h5", "r") as f:  # the numbers are the file's
@@ -52,3 +53,32 @@ def test_paper_comparison_reads_the_studies(tmp_path):
     assert f"| girder mid lateral acc | {sd:.4g} | {mcm:.4g} |" in text
     figs = list((tmp_path / "docs" / "figures" / "paper").glob("*.png"))
     assert figs and all(f"figures/paper/{p.name}" in text for p in figs)
+
+    # --keep: a later run of one study replaces its sections, the others stay
+    # verbatim from the document with the commit they were made at
+    later = tmp_path / "later"
+    shutil.copytree(res / "speeds", later / "speeds")
+    (later / "times.txt").write_text("commit def5678\nspeeds 7\n")
+    mod = _module()
+    new = mod.write(later, doc, tmp_path / "docs" / "figures" / "paper", keep=True)
+    old_blocks, new_blocks = _blocks(text), _blocks(new)
+    for head in ("## Sec. 7.2", "## Sec. 7.3"):
+        assert old_blocks[head] == new_blocks[head]
+    assert "| pem_mcm | `abc1234` | complete;" in new
+    assert "| speeds | `def5678` | 2 of 2 cases" in new
+    assert "Kept from the previous version of this document" in new and "pem_mcm" in new
+    assert "| irregularity_only | - | not run |" in new  # not run then either: not kept
+    bare = mod.write(later, tmp_path / "bare.md", tmp_path / "figs")  # without --keep
+    assert "`pem_mcm.h5` is missing or not complete" in bare
+
+
+def _blocks(text: str) -> dict:
+    """The sections of a document by the start of their heading."""
+    out, head = {}, None
+    for line in text.splitlines():
+        if line.startswith("## "):
+            head = line[:11]
+            out[head] = []
+        if head:
+            out[head].append(line)
+    return out
