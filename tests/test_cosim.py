@@ -60,11 +60,18 @@ def run_cosim(p, lanes, gravity, tmp, out_every=5):
     return CosimEngine(p, fmu_dir=tmp).run_lanes(lanes, gravity, out_every=out_every)
 
 
-def test_cosim_equals_monolithic_at_the_default_step(reference, tmp_path_factory):
+@pytest.fixture(scope="module")
+def default_step(reference, tmp_path_factory):
+    """The co-simulation at the default communication step (Gauss-Seidel,
+    cosim.step = solver.dt), output as often as the reference."""
+    p, lanes, gravity, _ = reference
+    return run_cosim(p, lanes, gravity, tmp_path_factory.mktemp("fmus"))
+
+
+def test_cosim_equals_monolithic_at_the_default_step(reference, default_step):
     """Gravity (MV) and pseudo-excitation lanes through the FMUs: every report
     channel within 1 % (of its MV peak, of its peak SD)."""
-    p, lanes, gravity, mono = reference
-    res = run_cosim(p, lanes, gravity, tmp_path_factory.mktemp("fmus"))
+    mono, res = reference[3], default_step
     assert res.names == mono.names
     err = errors(mono, res)
     worst_mv = max(err.items(), key=lambda kv: kv[1][0])
@@ -74,24 +81,34 @@ def test_cosim_equals_monolithic_at_the_default_step(reference, tmp_path_factory
 
 
 @pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
-def test_step_study_converges_and_stays_stable(reference, tmp_path_factory, ordering):
+def test_step_study_converges_and_stays_stable(reference, default_step, tmp_path_factory,
+                                               ordering):
     """Error against the monolithic run as the communication step grows
     (internal step fixed at 1 ms): bounded at every step tried (no blow-up:
     below 100 % of the channel scale), larger at the larger step; the
     default, Gauss-Seidel at 1 ms, within 1 %.  (Jacobi's errors, about an
-    order of magnitude larger, are tabulated in docs/coupling.md.)"""
+    order of magnitude larger, are tabulated in docs/coupling.md.)  Compared
+    on the output instants of the longer step; the default step's run is the
+    one the test above checked."""
     p0, lanes, gravity, mono = reference
     tmp = tmp_path_factory.mktemp("fmus_study")
-    worst = []
-    for m in (1, 4):
+    runs = {}
+    for m in (4, 1):
+        if m == 1 and ordering == "gauss-seidel":
+            runs[m] = default_step
+            continue
         p = quick({("cosim", "step"): m * p0["solver"]["dt"],
                    ("cosim", "ordering"): ordering, ("run", "output_every"): 20})
         p["run"]["lanes"] = len(gravity)
-        res = run_cosim(p, lanes, gravity, tmp, out_every=20)
-        ref = _subsample(mono, res.time)
-        e = errors(ref, res)
+        runs[m] = run_cosim(p, lanes, gravity, tmp, out_every=20)
+    times = runs[4].time
+    worst = []
+    for m in (1, 4):
+        res = _subsample(runs[m], times)
+        assert np.allclose(res.time, times)
+        e = errors(_subsample(mono, times), res)
         worst.append(max(max(v) for v in e.values()))
-        assert np.isfinite(res.values).all()
+        assert np.isfinite(runs[m].values).all()
     assert worst[1] >= worst[0]
     assert max(worst) < 1.0
     if ordering == "gauss-seidel":

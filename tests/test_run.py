@@ -118,9 +118,9 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     """A real SIGINT to `railquake run` with a process pool: exit code 130, the
     file still opens with complete = false, --resume completes it."""
     toml = tmp_path / "small.toml"
-    # 20 batches of 4 lanes: after the first one there is far more work left
-    # than the poll below takes to see it, even on a loaded machine
-    toml.write_text(scenario({("run", "lanes"): 4, ("pem", "n_irregularity"): 8}).text)
+    # 8 batches of 10 lanes on 2 workers: after the first one there are rounds
+    # of batches left, each far longer than the poll below takes to see it
+    toml.write_text(scenario({("run", "lanes"): 10, ("pem", "n_irregularity"): 8}).text)
     out = tmp_path / "cli.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
            "--method", "pem", "--workers", "2", "--out", str(out), "--quiet"]
