@@ -496,9 +496,11 @@ def write(folder: Path, dest: Path, figures: Path, keep: bool = False) -> str:
 
     parts = ["# The paper's studies, reproduced (Zeng et al. 2015, Sec. 7)", "",
              "Written by `bench/paper_comparison.py` from the results of `make paper` "
-             f"(`{folder}`).  Every number of ours below is read from those files; the "
-             "paper's are from its Tables 3-4 and the values its text quotes for the "
-             "figures.", ""]
+             f"(`{folder}`).  Every number of ours below is read from those files"
+             + (" (those of the studies kept from the previous version, from the files "
+                "of their run)" if kept else "")
+             + "; the paper's are from its Tables 3-4 and the values its text quotes "
+             "for the figures.", ""]
     parts += section_provenance(folder, tm, kept)
     parts += section("pem_mcm", lambda: section_table3(folder / "pem_mcm.h5")
                      + _figures(folder, figures, dest))
