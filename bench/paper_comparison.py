@@ -342,7 +342,30 @@ def section_speeds(folder: Path, figures: Path, dest: Path) -> list:
             "Ours: the girder's PSD peak varies by "
             + ", ".join(f"{100 * x:.0f} % ({label(n)})" for n, x in spread.items())
             + " over the speeds (largest / smallest - 1).", ""]
-    return out
+    return out + _grid_note(folder, [cases[0], cases[-1]])
+
+
+def _grid_note(folder: Path, ends: list) -> list:
+    """The spacing of Eq. 28's common grid at the slowest and fastest speed:
+    the PSD is known on that grid only, so every DVF is one of its points."""
+    from railquake.models import excitation as ex
+    from railquake.models.parameters import resolve
+
+    df = []
+    for c in ends:
+        with h5py.File(folder / c["file"], "r") as f:
+            p = resolve(tomllib.loads(str(f.attrs["scenario"])))
+        if p["pem"]["combine"] != "paper":
+            return []
+        _, dw = ex.common_time_grid(p, p["train"]["speed_kmh"] / 3.6)
+        df.append((p["train"]["speed_kmh"], float(dw[0]) / (2 * np.pi)))
+    return [f"In the combined form (Eq. 28) all sources share one linear grid whose "
+            f"spacing grows with the speed: {df[0][1]:.3f} Hz at {df[0][0]:g} km/h, "
+            f"{df[1][1]:.3f} Hz at {df[1][0]:g} km/h.  The PSD is known on that grid "
+            "only, so every DVF above is one of its points, and one that stays at the "
+            "same point moves in proportion to the speed; below 2 Hz, where the "
+            "spacing is wider than the carbody modes' half-power width, the carbody "
+            "DVFs are the grid points nearest the modes (the grid bullet below).", ""]
 
 
 def section_table4(folder: Path, figures: Path, dest: Path) -> list:
