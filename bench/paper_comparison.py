@@ -104,6 +104,12 @@ SWEEP_CHANNELS = ("girder_mid_vertical_acc", "girder_mid_lateral_acc",
 HALF_AXLE_BASE = 1.25  # m, L_i of Table 1 (2.5 m bogie axle base)
 
 
+# The studies, their results in the folder, and the headings of their sections.
+STUDIES = {"pem_mcm": "pem_mcm.h5", "speeds": "speeds", "irregularity_only": "irregularity_only"}
+SECTIONS = {"pem_mcm": ("## Sec. 7.2", "## Sec. 7.3"), "speeds": ("## Sec. 7.4",),
+            "irregularity_only": ("## Sec. 7.5",)}
+
+
 # ------------------------------------------------------------------ reading
 def times(folder: Path) -> dict:
     """``times.txt``: lines ``key value``; the last commit, and per study the
@@ -457,10 +463,17 @@ def _copy(src: Path, figures: Path, dest: Path) -> str | None:
         else str(target)
 
 
-# The studies, their results in the folder, and the headings of their sections.
-STUDIES = {"pem_mcm": "pem_mcm.h5", "speeds": "speeds", "irregularity_only": "irregularity_only"}
-SECTIONS = {"pem_mcm": ("## Sec. 7.2", "## Sec. 7.3"), "speeds": ("## Sec. 7.4",),
-            "irregularity_only": ("## Sec. 7.5",)}
+def sections(text: str) -> dict:
+    """A document's sections by their heading line: each the lines from its
+    ``## `` heading to the next one."""
+    out, head = {}, None
+    for line in text.splitlines():
+        if line.startswith("## "):
+            head = line
+            out[head] = []
+        if head:
+            out[head].append(line)
+    return out
 
 
 def kept_studies(folder: Path, old: Path) -> dict:
@@ -468,30 +481,24 @@ def kept_studies(folder: Path, old: Path) -> dict:
     heading) and its provenance row, with its commit, from the document ``old``."""
     if not old.exists():
         return {}
-    blocks, head = {}, None
-    for line in old.read_text().splitlines():
-        if line.startswith("## "):
-            head = line
-            blocks[head] = []
-        if head:
-            blocks[head].append(line)
+    blocks = sections(old.read_text())
+    provenance = blocks.get("## How these numbers were made", [])
     commit = "`unknown`"  # a document from before the commit column said it once
-    for line in blocks.get("## How these numbers were made", []):
+    for line in provenance:
         if line.startswith("Results of commit `"):
             commit = "`" + line.split("`")[1] + "`"
+    rows = [r for r in map(_cells, provenance) if r]
     kept = {}
     for study, what in STUDIES.items():
         if (folder / what).exists():
             continue
-        row = next((r for r in (_cells(line) for line in
-                                blocks.get("## How these numbers were made", []))
-                    if r and r[0] == study), None)
-        sections = [b for h, b in blocks.items() if h.startswith(SECTIONS[study])]
-        if row is None or len(sections) != len(SECTIONS[study]) or row[-4] == "not run":
+        row = next((r for r in rows if r[0] == study), None)
+        own = [b for h, b in blocks.items() if h.startswith(SECTIONS[study])]
+        if row is None or len(own) != len(SECTIONS[study]) or row[-4] == "not run":
             continue  # not there, or not run then either
         if len(row) == 5:
             row = [row[0], commit] + row[1:]
-        kept[study] = {"row": tuple(row), "sections": sections}
+        kept[study] = {"row": tuple(row), "sections": own}
     return kept
 
 

@@ -61,9 +61,10 @@ def test_paper_comparison_reads_the_studies(tmp_path):
     (later / "times.txt").write_text("commit def5678\nspeeds 7\n")
     mod = _module()
     new = mod.write(later, doc, tmp_path / "docs" / "figures" / "paper", keep=True)
-    old_blocks, new_blocks = _blocks(text), _blocks(new)
+    old_blocks, new_blocks = mod.sections(text), mod.sections(new)
     for head in ("## Sec. 7.2", "## Sec. 7.3"):
-        assert old_blocks[head] == new_blocks[head]
+        old_head = next(h for h in old_blocks if h.startswith(head))
+        assert old_head in new_blocks and old_blocks[old_head] == new_blocks[old_head]
     assert "| pem_mcm | `abc1234` | complete;" in new
     assert "| speeds | `def5678` | 2 of 2 cases" in new
     assert "Kept from the previous version of this document" in new and "pem_mcm" in new
@@ -71,14 +72,3 @@ def test_paper_comparison_reads_the_studies(tmp_path):
     bare = mod.write(later, tmp_path / "bare.md", tmp_path / "figs")  # without --keep
     assert "`pem_mcm.h5` is missing or not complete" in bare
 
-
-def _blocks(text: str) -> dict:
-    """The sections of a document by the start of their heading."""
-    out, head = {}, None
-    for line in text.splitlines():
-        if line.startswith("## "):
-            head = line[:11]
-            out[head] = []
-        if head:
-            out[head].append(line)
-    return out
