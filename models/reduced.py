@@ -41,6 +41,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -432,48 +433,64 @@ def _build(full, pt_rows, cutoff_hz, band_m, log, order):
     KiCPhi = lu.solve(np.asfortranarray(C @ Phi))
     per_node = 2 * len(_RAIL_COMPONENTS)
     nodes_per_chunk = 64  # > the band in nodes, so the previous chunk is halo enough
-    prev = None  # (cols, [Psi per level]) of the previous chunk
-    for c0 in range(0, nj, nodes_per_chunk * per_node):
-        cols = np.arange(c0, min(nj, c0 + nodes_per_chunk * per_node))
+    step = nodes_per_chunk * per_node
+    chunks = [np.arange(c0, min(nj, c0 + step)) for c0 in range(0, nj, step)]
+
+    def shapes(cols):
+        """W^-2 Phi_J^T and the chunk's residual shapes at every level."""
         E = np.zeros((N, len(cols)), order="F")
         E[J[cols], np.arange(len(cols))] = 1.0
-        wJ = PhiJ[cols].T / w2[:, None]  # W^-2 Phi_J^T
+        wJ = PhiJ[cols].T / w2[:, None]
         psi = [lu.solve(E) - Phi @ wJ]
         del E
         for l in range(1, L):
             psi.append(krylov[l](psi[0]))
-        apsi = {A: [X @ p for p in psi] for A, X in (("M", M), ("C", C))}
-        apsi["K"] = [None] + [K @ p for p in psi[1:]]  # K_1m from R_m
-        CqJ[0][:, cols] = KiCPhi[J[cols]].T - Cqq @ wJ
-        for l in range(L):
-            if l:
-                CqJ[l][:, cols] = Phi.T @ apsi["C"][l]
-            SJ[l][cols] = psi[l].T @ S
-            PsiP[l][:, cols] = pt_rows @ psi[l]
-        # residual displacement at the rail DOFs: R_l[j', j] = Psi_l,j at j'
-        x0, x1 = xJ[cols].min() - band_m, xJ[cols].max() + band_m
-        near = np.flatnonzero((xJ >= x0) & (xJ <= x1))
-        for l in range(L):
-            _band(store[f"R{l + 1}"], near, cols, psi[l][J[near]], xJ, band_m)
-        for A in "KMC":
+        return wJ, psi
+
+    # Two stages: two threads solve the next two chunks' shapes (SuperLU's
+    # solve releases the GIL) while this thread reduces the current chunk to
+    # its products and bands, in chunk order as before.  On 2 cores the
+    # residual shapes take 29 s instead of 53 s, for about 640 MB more peak
+    # memory (docs/performance.md).
+    prev = None  # (cols, [Psi per level]) of the previous chunk
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="residual_shapes") as pool:
+        ahead = [pool.submit(shapes, c) for c in chunks[:2]]
+        for i, cols in enumerate(chunks):
+            wJ, psi = ahead.pop(0).result()
+            if i + 2 < len(chunks):
+                ahead.append(pool.submit(shapes, chunks[i + 2]))
+            apsi = {A: [X @ p for p in psi] for A, X in (("M", M), ("C", C))}
+            apsi["K"] = [None] + [K @ p for p in psi[1:]]  # K_1m from R_m
+            CqJ[0][:, cols] = KiCPhi[J[cols]].T - Cqq @ wJ
             for l in range(L):
-                for m in range(l, L):
-                    if A == "K" and l == 0:
-                        continue
-                    tgt = store[f"{A}{l + 1}{m + 1}"]
-                    # rows in this chunk; in the previous one (on the diagonal
-                    # also giving the transposed entries, which the previous
-                    # chunk did not see)
-                    _band_product(tgt, psi[l], cols, apsi[A][m], cols, xJ, band_m)
-                    if prev is not None:
-                        _band_product(tgt, prev[1][l], prev[0], apsi[A][m], cols, xJ,
-                                      band_m, mirror=(l == m))
-                        if l != m:  # entries (j in chunk, j' in prev)
-                            _band_product(tgt, apsi[A][l], cols, prev[1][m], prev[0], xJ,
-                                          band_m)
-        prev = (cols, psi)
-        if log:
-            log(f"  residual shapes {cols[-1] + 1}/{nj}")
+                if l:
+                    CqJ[l][:, cols] = Phi.T @ apsi["C"][l]
+                SJ[l][cols] = psi[l].T @ S
+                PsiP[l][:, cols] = pt_rows @ psi[l]
+            # residual displacement at the rail DOFs: R_l[j', j] = Psi_l,j at j'
+            x0, x1 = xJ[cols].min() - band_m, xJ[cols].max() + band_m
+            near = np.flatnonzero((xJ >= x0) & (xJ <= x1))
+            for l in range(L):
+                _band(store[f"R{l + 1}"], near, cols, psi[l][J[near]], xJ, band_m)
+            for A in "KMC":
+                for l in range(L):
+                    for m in range(l, L):
+                        if A == "K" and l == 0:
+                            continue
+                        tgt = store[f"{A}{l + 1}{m + 1}"]
+                        # rows in this chunk; in the previous one (on the diagonal
+                        # also giving the transposed entries, which the previous
+                        # chunk did not see)
+                        _band_product(tgt, psi[l], cols, apsi[A][m], cols, xJ, band_m)
+                        if prev is not None:
+                            _band_product(tgt, prev[1][l], prev[0], apsi[A][m], cols, xJ,
+                                          band_m, mirror=(l == m))
+                            if l != m:  # entries (j in chunk, j' in prev)
+                                _band_product(tgt, apsi[A][l], cols, prev[1][m], prev[0],
+                                              xJ, band_m)
+            prev = (cols, psi)
+            if log:
+                log(f"  residual shapes {cols[-1] + 1}/{nj}")
     mk = lambda t: sp.csr_matrix((np.concatenate(t[2]), (np.concatenate(t[0]),
                                                            np.concatenate(t[1]))),
                                  shape=(nj, nj))
