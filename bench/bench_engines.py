@@ -10,7 +10,8 @@ B  the same batch of lanes through the FMUs and the monolithic engine, on
    the quick and the paper case, with their ratio.
 quick       `railquake run scenarios/quick.toml` (PEM, FMUs) end to end.
 paper-pem   the paper case PEM with 200 frequencies through the FMUs, the
-            paper's combined form and independent sources (long).
+            paper's combined form and independent sources (long;
+            ``--combine paper`` or ``--combine independent`` runs one).
 paper-mcm   one batch of MCM samples of the paper case: seconds per sample and
             the extrapolation to 1500 samples.
 scaling     time against frequencies, samples and spans (three points each).
@@ -258,9 +259,14 @@ PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", action="append", choices=sorted(PARTS))
+    ap.add_argument("--combine", choices=("paper", "independent"),
+                    help="paper-pem: only this form (default: both)")
     args = ap.parse_args()
     for name in args.part or ["A", "B", "quick"]:
-        PARTS[name]()
+        if name == "paper-pem" and args.combine:
+            part_paper_pem((args.combine,))
+        else:
+            PARTS[name]()
 
 
 if __name__ == "__main__":
