@@ -10,16 +10,19 @@ minutes of an eigen-solve.
 Built FMUs are kept in a cache (``~/.cache/railquake/fmus``, or
 ``$RAILQUAKE_CACHE/fmus``) under a key of the source code, the resolved
 scenario, the lane count and the variant, so a stale FMU is never reused and
-``railquake run`` and ``railquake build-fmus`` share them.  ``build-fmus
+``railquake run`` and ``railquake build-fmus`` share them; processes that
+need the same unit at once build it once (a lock file beside it).  ``build-fmus
 --out DIR`` copies them to ``DIR/<Unit>.fmu`` next to ``DIR/<scenario>.ssp``.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from .base import CONFIG, reference_whitespace
@@ -64,18 +67,46 @@ def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir=None,
                variant: str = "ice3_23dof", log=None) -> Path:
     """Path of the FMU of ``kind`` in the cache ``out_dir`` (default
     fmu_cache()), built now if missing, stale or damaged."""
+    dest = unit_path(kind, scenario_text, lanes, out_dir or fmu_cache(), variant)
+    if dest.exists() and check_fmu(dest) is None:
+        return dest
+    with _one_builder(dest):  # another process may be building it: wait, then look again
+        if dest.exists():
+            problem = check_fmu(dest)
+            if problem is None:
+                return dest
+            if log:
+                log(f"rebuilding {dest}: {problem}")
+            dest.unlink()
+        elif log:
+            log(f"building {dest.name} ({lanes} lane{'s' if lanes > 1 else ''})")
+        _build(kind, scenario_text, lanes, variant, dest, log)
+    return dest
+
+
+@contextmanager
+def _one_builder(dest: Path):
+    """An exclusive lock on ``<unit>.fmu.lock`` beside the unit (fcntl.flock,
+    released by the kernel however the builder ends): two runs or test
+    workers that need the same unit build it once, and the unit and its
+    recorded SHA-256 are always written by the same builder.  The lock file
+    stays (removing it could let a third builder lock a new file while the
+    second still holds the old one)."""
+    import fcntl
+
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(dest.with_name(dest.name + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _build(kind: str, scenario_text: str, lanes: int, variant: str, dest: Path, log) -> None:
+    """Build the unit with pythonfmu and put it at ``dest`` atomically."""
     from pythonfmu import FmuBuilder
 
-    dest = unit_path(kind, scenario_text, lanes, out_dir or fmu_cache(), variant)
-    if dest.exists():
-        problem = check_fmu(dest)
-        if problem is None:
-            return dest
-        if log:
-            log(f"rebuilding {dest}: {problem}")
-        dest.unlink()
-    elif log:
-        log(f"building {dest.name} ({lanes} lane{'s' if lanes > 1 else ''})")
     script = ROOT / "fmus" / "units" / UNITS[kind][0]
     with tempfile.TemporaryDirectory(prefix="railquake_fmu_") as tmp:
         cfg = Path(tmp) / CONFIG
@@ -89,12 +120,10 @@ def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir=None,
                                      project_files=[_bundle(Path(tmp)), cfg, *extra],
                                      canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                                      needsExecutionTool=True)
-        dest.parent.mkdir(parents=True, exist_ok=True)
         part = dest.with_name(dest.name + f".{Path(tmp).name}.part")
         _finish(Path(built), part)
         _digest_path(dest).write_text(_digest(part) + "\n")
-        part.replace(dest)  # atomic: a concurrent build or reader sees a whole file
-    return dest
+        part.replace(dest)  # atomic: a reader sees no file or a whole one
 
 
 def _reduced_structure(scenario_text: str, log) -> list:

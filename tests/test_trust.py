@@ -219,6 +219,41 @@ def test_a_corrupt_cached_fmu_is_rebuilt(tmp_path, monkeypatch):
     assert "zip" in build.check_fmu(fmu)
 
 
+
+def test_two_builders_of_one_unit_build_it_once(tmp_path, monkeypatch):
+    """Two runs (or test workers) that need the same unit at the same time:
+    the second waits for the first's build and uses it, so the unit is built
+    once and its recorded SHA-256 is the one of the file in the cache."""
+    import threading
+
+    from pythonfmu import FmuBuilder
+
+    from railquake.fmus import build
+
+    calls = []
+
+    def slow_build(script, dest, **_):  # stands in for pythonfmu, slowly
+        calls.append(threading.get_ident())
+        time.sleep(0.5)
+        Path(dest).mkdir(parents=True, exist_ok=True)
+        fmu = Path(dest) / "unit.fmu"
+        with zipfile.ZipFile(fmu, "w") as z:
+            z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+            z.writestr("resources/who.txt", str(threading.get_ident()))
+        return fmu
+
+    monkeypatch.setattr(FmuBuilder, "build_FMU", staticmethod(slow_build))
+    paths = []
+    workers = [threading.Thread(target=lambda: paths.append(
+        build.build_unit("excitation", "", 1, tmp_path))) for _ in range(2)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert len(calls) == 1 and len(paths) == 2 and paths[0] == paths[1]
+    assert build.check_fmu(paths[0]) is None
+
+
 # ------------------------------------------------------------------ cosim
 def test_cosim_coarse_step_and_ctrl_c_with_one_worker(tmp_path):
     """cosim.step = 0.01 s with output_every = 10 runs (the output instants
