@@ -197,12 +197,7 @@ def test_a_corrupt_cached_fmu_is_rebuilt(tmp_path, monkeypatch):
     from railquake.fmus import build
 
     def fake_build(script, dest, **_):  # stands in for pythonfmu (seconds saved)
-        Path(dest).mkdir(parents=True, exist_ok=True)
-        fmu = Path(dest) / "unit.fmu"
-        with zipfile.ZipFile(fmu, "w") as z:
-            z.writestr("modelDescription.xml", "<fmiModelDescription/>")
-            z.writestr("resources/model.py", "x = 1\n" * 1000)
-        return fmu
+        return _small_fmu(dest, "resources/model.py", "x = 1\n" * 1000)
 
     monkeypatch.setattr(FmuBuilder, "build_FMU", staticmethod(fake_build))
     logs = []
@@ -218,6 +213,15 @@ def test_a_corrupt_cached_fmu_is_rebuilt(tmp_path, monkeypatch):
     fmu.write_bytes(b"PK\x03\x04 truncated")
     assert "zip" in build.check_fmu(fmu)
 
+
+def _small_fmu(dest, member: str, text: str) -> Path:
+    """A zip standing in for the FMU pythonfmu would build into ``dest``."""
+    Path(dest).mkdir(parents=True, exist_ok=True)
+    fmu = Path(dest) / "unit.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr(member, text)
+    return fmu
 
 
 def test_two_builders_of_one_unit_build_it_once(tmp_path, monkeypatch):
@@ -235,12 +239,7 @@ def test_two_builders_of_one_unit_build_it_once(tmp_path, monkeypatch):
     def slow_build(script, dest, **_):  # stands in for pythonfmu, slowly
         calls.append(threading.get_ident())
         time.sleep(0.5)
-        Path(dest).mkdir(parents=True, exist_ok=True)
-        fmu = Path(dest) / "unit.fmu"
-        with zipfile.ZipFile(fmu, "w") as z:
-            z.writestr("modelDescription.xml", "<fmiModelDescription/>")
-            z.writestr("resources/who.txt", str(threading.get_ident()))
-        return fmu
+        return _small_fmu(dest, "resources/who.txt", str(threading.get_ident()))
 
     monkeypatch.setattr(FmuBuilder, "build_FMU", staticmethod(slow_build))
     paths = []
