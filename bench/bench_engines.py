@@ -7,7 +7,8 @@
 A  paper case, monolithic: one deterministic run and one batch of 40 PEM
    lanes (DOFs, steps, wall, peak memory, cost per lane).
 B  the same batch of lanes through the FMUs and the monolithic engine, on
-   the quick and the paper case, with their ratio.
+   the quick and the paper case, with their ratio and the co-simulation's
+   worst MV and SD errors against the monolithic run (bench/coupling_study.py).
 quick       `railquake run scenarios/quick.toml` (PEM, FMUs) end to end.
 paper-pem   the paper case PEM with 200 frequencies through the FMUs, the
             paper's combined form and independent sources (long;
@@ -46,6 +47,7 @@ from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
 from railquake.models import excitation as ex  # noqa: E402
 from railquake.models.monolithic import Monolithic  # noqa: E402
 from railquake.models.system import System  # noqa: E402
+from coupling_study import worst_errors  # noqa: E402  (bench/ is on sys.path)
 
 OUT = ROOT / "results" / "bench"
 
@@ -102,9 +104,27 @@ def part_b(cases=("scenarios/quick.toml", "scenarios/paper_7_1.toml"), n_lanes=4
         mono = Monolithic(System(p)).run_lanes(lanes, grav, out_every=10)
         eng = CosimEngine(p)
         co = eng.run_lanes(lanes, grav, out_every=10)
+        mv, sd = worst_errors(mono, co, with_mv(p, mono))
         report(f"B {Path(path).stem}", lanes=len(grav), steps=mono.steps,
                monolithic_s=mono.wall, cosim_s=co.wall, ratio=co.wall / mono.wall,
-               peak_mb=peak_mb())
+               worst_mv_error_pct=100 * mv[0], worst_mv_channel=mv[1],
+               worst_sd_error_pct=100 * sd[0], worst_sd_channel=sd[1], peak_mb=peak_mb())
+
+
+def with_mv(p, res) -> set:
+    """The channels with a mean value: MV peak above 1e-6 of the largest of
+    the channels of its unit.  The others are zero by symmetry (lateral
+    channels on a straight track), and in a batch of one source's lanes
+    their SD is near zero too, so the SD floor of coupling_study.worst_errors
+    would compare round-off with round-off."""
+    from railquake.models.outline import outline
+
+    unit = {c.name: c.unit for c in outline(p).channels}
+    peak = {n: float(np.abs(res.values[i, :, 0]).max()) for i, n in enumerate(res.names)}
+    top = {}
+    for n, v in peak.items():
+        top[unit[n]] = max(top.get(unit[n], 0.0), v)
+    return {n for n, v in peak.items() if v > 1e-6 * top[unit[n]]}
 
 
 def run_end_to_end(label, sc: Scenario, method="pem", engine="cosim", workers=0):
@@ -200,20 +220,32 @@ def _floor(n: int, rows: int, reps: int = 20):
 
 
 def fmu_values_per_lane(path="scenarios/quick.toml"):
-    """Values crossing the FMU boundaries per lane and solver step: every
-    output the master reads and writes to another unit's input (the links of
-    master.cosim, gauss-seidel), and the report channels it reads, counted
-    from the variables of units built with one lane."""
+    """Values crossing the FMU boundaries per lane and solver step, by kind
+    of lane: every output the master reads and writes to another unit's
+    input (the links of master.cosim, gauss-seidel; values the lane table
+    makes zero do not cross, fmus.protocol.exchanged), and the report
+    channels it reads, counted from the variables of units built with one
+    lane.  Kinds: the mean lane, a pseudo-excitation of one track
+    irregularity and of one ground direction (independent sources), an MCM
+    sample (every source)."""
     from railquake.master import cosim
 
     p = params(path)
     p["run"]["lanes"] = 1
     eng = cosim.CosimEngine(p)
-    lanes, grav = pem_batch(p, 0, mean=True)
-    with cosim.CosimRun(eng, lanes.table(), grav) as run:
-        links = [k for k in vars(run).values() if isinstance(k, cosim.Link)]
-        moved = sum(2 * len(k.names) for k in links) + len(eng.channels)
-    return moved, moved / int(round(p["cosim"]["step"] / p["solver"]["dt"]))
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    first = {lane.source: lane for lane in reversed(pem)}
+    kinds = {"mean": (ex.LaneSet(1), 1.0),
+             "pem_vertical": (ex.LaneSet(0, [first["vertical"]]), 0.0),
+             "pem_seismic_y": (ex.LaneSet(0, [first["seismic_y"]]), 0.0),
+             "sample": (ex.LaneSet(0, [], range(1)), 1.0)}
+    m = int(round(p["cosim"]["step"] / p["solver"]["dt"]))
+    out = {}
+    for kind, (lanes, gravity) in kinds.items():
+        with cosim.CosimRun(eng, lanes.table(), np.array([gravity])) as run:
+            links = [k for k in vars(run).values() if isinstance(k, cosim.Link)]
+            out[kind] = (sum(2 * len(k.names) for k in links) + len(eng.channels)) / m
+    return out
 
 
 def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.toml", 201, 60))):
@@ -228,16 +260,15 @@ def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.
         lu_ms, gemm_ms = _floor(mono.ns, nr)
         lu_all_ms, _ = _floor(mono.nv + mono.ns, nr, reps=5)
         try:
-            moved, per_step = fmu_values_per_lane(path)
+            per_step = fmu_values_per_lane(path)
         except Exception as e:  # the FMUs need building: say so, keep the rest
-            moved = per_step = f"not measured: {e}"
+            per_step = f"not measured: {e}"
         report(f"steps {Path(path).stem}", dofs_solved=mono.nv + mono.ns,
                structure=mono.ns, contact_rows=nr, lanes=n, steps=steps,
                fixed_ms_per_step_cpu=fixed(c1, cn), per_lane_us_per_step_cpu=lane(c1, cn),
                fixed_ms_per_step_wall=fixed(w1, wn), per_lane_us_per_step_wall=lane(w1, wn),
                floor_lu_structure_ms=lu_ms, floor_lu_coupled_ms=lu_all_ms,
                floor_product_ms=gemm_ms,
-               fmu_values_per_lane_and_comm_step=moved,
                fmu_values_per_lane_and_step=per_step, peak_mb=peak_mb())
 
 

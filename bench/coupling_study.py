@@ -66,10 +66,11 @@ def mv_errors(ref, res) -> dict:
     return out
 
 
-def worst_errors(ref, res):
+def worst_errors(ref, res, mv_channels=None):
     """Largest MV error (of the MV peak, channels with a non-zero MV) and SD
     error (of the peak SD) over the report channels, with their channels, at
-    the instants both runs have."""
+    the instants both runs have (``mv_channels``: the channels the MV error
+    is taken over, default all)."""
     ref, res = common_instants(ref, res)
     sd = lambda v: np.sqrt((v[:, :, 1::2] ** 2 + v[:, :, 2::2] ** 2).sum(axis=2))
     s0, s1 = sd(ref.values), sd(res.values)
@@ -78,7 +79,8 @@ def worst_errors(ref, res):
         floor = 1e-6 * s0[i].max()
         peak = max(np.abs(ref.values[i, :, 0]).max(), floor)
         e = np.abs(res.values[i, :, 0] - ref.values[i, :, 0]).max() / peak
-        mv = max(mv, (e, name))
+        if mv_channels is None or name in mv_channels:
+            mv = max(mv, (e, name))
         sdv = max(sdv, (np.abs(s1[i] - s0[i]).max() / s0[i].max(), name))
     return mv, sdv
 

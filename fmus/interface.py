@@ -62,6 +62,27 @@ def base_name(name: str, lanes: int) -> str:
     return name[:name.rindex("[")]
 
 
+def lane_of(name: str, lanes: int) -> int | None:
+    """The lane index of a lane-dependent name (None: not per lane)."""
+    if lanes == 1 or not name.endswith("]"):
+        return 0 if lanes == 1 else None
+    return int(name[name.rindex("[") + 1:-1])
+
+
+def source_of(base: str) -> str | None:
+    """The excitation source (models' source name) an irregularity or
+    ground variable carries, from its name without the lane index; None for
+    any other variable."""
+    if base.startswith("axle[") and "." in base:
+        quantity = base.split(".", 1)[1]
+        return next((s for s in IRREGULARITY
+                     if quantity in (s, f"{s}_rate", f"{s}_accel")), None)
+    if base.startswith("ground."):
+        quantity = base.split(".", 1)[1].removesuffix("_rate")
+        return next((src for src, n in GROUND.items() if n == quantity), None)
+    return None
+
+
 def motion(k: int, q: str, order: int = 0) -> str:
     suffix = ("", "_rate", "_accel")[order]
     return f"wheelset[{k}].{q}{suffix}"

@@ -11,7 +11,8 @@ fmus.interface; per-axle data come from models.train.Train.axle_data.
 Rules between units:
 
 * **connection**: an output of one unit feeds the input of the same name of
-  another (``connected``);
+  another (``connected``); a master may leave out the values the lane table
+  makes zero at every instant (``exchanged``);
 * **hand-over**: a calculated parameter of one unit is set as the parameter
   of the same name of another during initialization (``handed_over``): the
   vehicle's axle data and suspension Jacobians go to the structure, the
@@ -169,6 +170,26 @@ def connected(outputs, inputs, skip: str | None = None) -> list:
     ``inputs``; names containing ``skip`` left out)."""
     outs = set(outputs)
     return [n for n in inputs if n in outs and not (skip and skip in n)]
+
+
+def exchanged(names, lanes: int, excited: dict, idle) -> list:
+    """The connected names (``connected``) whose values can differ from
+    zero, for a master that passes only those: an irregularity or ground
+    value of a source on a lane that does not excite it (``excited``:
+    models.excitation.excited_sources) is 0.0 at every instant, and so is
+    every value of an idle lane (``idle``: no excitation and no gravity: its
+    state stays at rest).  A value left out stays at its start value, 0, in
+    the unit that takes it (docs/performance.md, "Values left out")."""
+    out = []
+    for n in names:
+        lane = nm.lane_of(n, lanes)
+        if lane is not None and idle[lane]:
+            continue
+        src = nm.source_of(nm.base_name(n, lanes))
+        if src is not None and lane is not None and not excited[src][lane]:
+            continue
+        out.append(n)
+    return out
 
 
 def handed_over(calculated, parameters) -> list:

@@ -17,7 +17,9 @@ Order of one communication step [t, t + H]:
   (``motion_ahead = 1``).
 
 A lane count is fixed when the FMUs are built; a batch with fewer lanes is
-padded with idle lanes.
+padded with idle lanes.  Only values that can differ from zero cross: the
+lane table says which sources each lane excites, and an idle lane's values
+stay zero (fmus.protocol.exchanged).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import numpy as np
 from railquake.fmus import interface as nm
 from railquake.fmus import protocol
 from railquake.fmus.build import build_all
+from railquake.models.excitation import enabled_sources, excited_sources
 from railquake.models.outline import outline
 from railquake.models.recorder import Recorder
 
@@ -62,11 +65,18 @@ class Link:
         self.dst.set(self.put, self.get.val)
 
 
-def link(src: FmuUnit, dst: FmuUnit, skip=None):
+def link(src: FmuUnit, dst: FmuUnit, skip=None, keep=None):
     """The Link of every output of src with the name of an input of dst
-    (fmus.protocol.connected; names containing ``skip`` left out)."""
+    (fmus.protocol.connected; names containing ``skip`` left out, and with
+    ``keep``, a filter of the names, only those it keeps); None if none."""
     names = protocol.connected(src.names("output", "Real"), dst.names("input", "Real"), skip)
+    names = keep(names) if keep is not None else names
     return Link(src, dst, names) if names else None
+
+
+def _transfer(lk: Link | None) -> None:
+    if lk is not None:
+        lk.transfer()
 
 
 class CosimEngine:
@@ -128,11 +138,16 @@ class CosimRun:
             for kind, unit in self.u.items():
                 unit.set_values(protocol.for_unit(values[kind], unit.vars))
             u = self.u
-            self.l_exc = link(u["excitation"], u["structure"])
-            self.l_ground = link(u["excitation"], u["vehicle"])  # ground.acc_y/_z
+            # only the values that can differ from zero cross (fmus.protocol.exchanged)
+            excited = excited_sources(table, enabled_sources(self.p))
+            idle = (np.asarray(table["mode"]) == 0) & (np.asarray(gravity) == 0)
+            keep = lambda names: protocol.exchanged(names, self.lanes, excited, idle)
+            self.l_exc = link(u["excitation"], u["structure"], keep=keep)  # None: no excitation
+            self.l_ground = link(u["excitation"], u["vehicle"], keep=keep)  # ground.acc_y/_z
             # the predicted motion (wheelset[k].*_ahead) only matters to Jacobi
-            self.l_q = link(u["structure"], u["vehicle"], skip="_ahead" if self.gs else None)
-            self.l_f = link(u["vehicle"], u["structure"])
+            self.l_q = link(u["structure"], u["vehicle"], skip="_ahead" if self.gs else None,
+                            keep=keep)
+            self.l_f = link(u["vehicle"], u["structure"], keep=keep)
             self._channel_blocks()
             self._initialize()
         except BaseException:
@@ -157,9 +172,8 @@ class CosimRun:
         _handover(st, exc)
         exc.do("enterInitializationMode")
         exc.do("exitInitializationMode")
-        self.l_exc.transfer()
-        if self.l_ground is not None:  # a user's vehicle FMU may take no ground input
-            self.l_ground.transfer()
+        _transfer(self.l_exc)
+        _transfer(self.l_ground)  # None: a user's vehicle FMU may take no ground input
         static_iteration(self.l_q, self.l_f)
         st.do("exitInitializationMode")
         self.l_q.transfer()
@@ -205,9 +219,8 @@ class CosimRun:
         for k in range(n_comm):
             t = k * H
             exc.do("doStep", t, H)
-            self.l_exc.transfer()
-            if self.l_ground is not None:
-                self.l_ground.transfer()
+            _transfer(self.l_exc)
+            _transfer(self.l_ground)
             if gs:
                 st.do("doStep", t, H)
                 self.l_q.transfer()

@@ -77,7 +77,10 @@ def test_cosim_equals_monolithic_at_the_default_step(reference, default_step):
     worst_mv = max(err.items(), key=lambda kv: kv[1][0])
     worst_sd = max(err.items(), key=lambda kv: kv[1][1])
     assert worst_mv[1][0] < 0.01, worst_mv
-    assert worst_sd[1][1] < 0.01, worst_sd
+    # 0.02 % measured: the structure takes the excitation's own accelerations
+    # at the end of a step (models.signals; with the cubic's second
+    # derivative there instead it was 0.39 %, docs/coupling.md)
+    assert worst_sd[1][1] < 0.001, worst_sd
 
 
 @pytest.mark.parametrize("ordering", ["gauss-seidel", "jacobi"])
@@ -113,6 +116,45 @@ def test_step_study_converges_and_stays_stable(reference, default_step, tmp_path
     assert max(worst) < 1.0
     if ordering == "gauss-seidel":
         assert worst[0] < 0.01
+
+
+def test_only_values_that_can_differ_from_zero_cross(reference, tmp_path_factory):
+    """The links of a batch leave out what the lane table makes zero at
+    every instant (fmus.protocol.exchanged): the mean lane has no
+    irregularity, a PEM lane only its own source, an idle (padding) lane
+    nothing at all; samples and the motion and forces of live lanes cross
+    whole.  That these are zero is tests/test_excitation.py's; that the
+    results do not change, the 1 % test above (and bench/same_numerics.py)."""
+    from railquake.fmus import interface as nm
+
+    p = quick()
+    p["run"]["lanes"] = 6
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    first = {lane.source: lane for lane in reversed(pem)}
+    lanes = ex.LaneSet(1, [first["vertical"], first["seismic_y"]], range(3, 4))
+    table = {k: np.concatenate([v, np.zeros(2, v.dtype)]) for k, v in lanes.table().items()}
+    gravity = np.array([1.0, 0, 0, 1, 0, 0])
+    eng = CosimEngine(p, fmu_dir=tmp_path_factory.mktemp("fmus_links"))
+    with CosimRun(eng, table, gravity) as run:
+        def crossing(link):
+            out = {}
+            for n in link.names:
+                src = nm.source_of(nm.base_name(n, 6))
+                out.setdefault(nm.lane_of(n, 6), set()).add(src)
+            return out
+
+        exc, ground = crossing(run.l_exc), crossing(run.l_ground)
+        # the structure takes the irregularities and the ground acceleration
+        assert set(exc) == {1, 2, 3} and exc[1] == {"vertical"} and exc[2] == {"seismic_y"}
+        assert exc[3] == set(ex.SOURCES)
+        assert set(ground) == {2, 3} and ground[2] == {"seismic_y"}
+        assert ground[3] == set(ex.GROUND)
+        for link in (run.l_q, run.l_f):
+            lanes_seen = crossing(link)
+            assert set(lanes_seen) == {0, 1, 2, 3} and lanes_seen[0] == {None}
+            per_lane = len(link.names) // 4
+            assert all(sum(nm.lane_of(n, 6) == l for n in link.names) == per_lane
+                       for l in range(4))
 
 
 def _subsample(run, times):

@@ -315,3 +315,34 @@ def test_lane_set_and_its_integer_table_describe_the_same_excitation():
             for s, arr in getattr(va, attr).items():
                 assert np.array_equal(arr, getattr(vb, attr)[s]), (attr, s)
         assert np.any(va.r["vertical"] != 0) and np.any(va.ag["seismic_y"] != 0)
+
+
+@pytest.mark.parametrize("combine", ["independent", "paper"])
+def test_the_sources_a_lane_does_not_excite_are_exactly_zero(combine):
+    """excited_sources (what the co-simulation master leaves out of the
+    exchange) against the generators themselves: a (source, lane) it calls
+    silent is 0.0 at every instant tried, in value and derivatives, and
+    with independent sources every one it calls excited is non-zero at some
+    instant."""
+    p = from_dict({"pem": {"n_irregularity": 3, "n_seismic": 3, "combine": combine},
+                   "mcm": {"n_samples": 4}}).params
+    v = p["train"]["speed_kmh"] / 3.6
+    pem, _ = excitation.pem_plan(p, v)
+    lanes = excitation.LaneSet(1, pem[::5], range(1, 3))  # every source, both parts
+    table = lanes.table()
+    gen = excitation.lane_excitation(p, v, table)
+    excited = excitation.excited_sources(table, excitation.enabled_sources(p))
+    x = np.array([0.0, 2.5, 17.5, 20.0])
+    seen = {s: np.zeros(len(lanes), bool) for s in SOURCES}
+    for t in (0.0, 0.05, 0.3, 1.1, 2.0):
+        val = gen(t, x + v * t, v)
+        for s in SOURCES:
+            parts = ((val.r, val.dr, val.ddr) if s in TRACK_SOURCES else (val.ag, val.dag))
+            nonzero = np.any([np.abs(np.atleast_2d(a[s])) > 0 for a in parts], axis=(0, 1))
+            assert not np.any(nonzero & ~excited[s]), (s, t)
+            seen[s] |= nonzero
+    for s in SOURCES:
+        assert seen[s].any(), s
+        if combine == "independent":  # (a combined lane above a source's range is silent)
+            assert np.array_equal(seen[s], excited[s]), s
+    assert not any(excited[s][0] for s in SOURCES)  # the mean lane excites nothing

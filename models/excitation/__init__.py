@@ -28,12 +28,14 @@ from ..parameters import TRACK_SOURCES as TRACK
 from .fade_in import fade, faded
 from .generators import Harmonic, Sampled, Zero
 from .grids import Grid, common_time_grid, enabled_sources, grids, source_psd
-from .lanes import LANE_KEYS, MODES, LaneExcitation, LaneSet, lane_excitation, lane_table
+from .lanes import (LANE_KEYS, MODES, LaneExcitation, LaneSet, excited_sources,
+                    lane_excitation, lane_table)
 from .mcm import sample_excitation
 from .pem import PemLane, pem_excitation, pem_plan
 from .values import Values, zeros
 
 __all__ = ["GROUND", "SOURCES", "TRACK", "fade", "faded", "Harmonic", "Sampled", "Zero",
            "Grid", "common_time_grid", "enabled_sources", "grids", "source_psd",
-           "LANE_KEYS", "MODES", "LaneExcitation", "LaneSet", "lane_excitation", "lane_table",
+           "LANE_KEYS", "MODES", "LaneExcitation", "LaneSet", "excited_sources",
+           "lane_excitation", "lane_table",
            "sample_excitation", "PemLane", "pem_excitation", "pem_plan", "Values", "zeros"]

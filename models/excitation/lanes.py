@@ -61,6 +61,21 @@ class LaneSet:
         return t
 
 
+def excited_sources(table: dict, enabled) -> dict:
+    """{source: (lanes,) bool}: the lanes of an integer lane table whose
+    excitation of each source can differ from zero (``enabled``: the
+    scenario's enabled sources, grids.enabled_sources).  Every other source
+    of a lane is exactly 0.0 at every instant: a zero lane has none, a
+    pseudo-excitation lane of one source only that one, a combined (Eq. 28)
+    lane or a sample the enabled sources."""
+    mode, source = np.asarray(table["mode"]), np.asarray(table["source"])
+    out = {}
+    for i, s in enumerate(SOURCES):
+        on = s in enabled
+        out[s] = ((mode == 1) & ((source == i) | ((source < 0) & on))) | ((mode == 2) & on)
+    return out
+
+
 class LaneExcitation:
     """Lanes of mixed modes: each group evaluated once, scattered to its lanes."""
 
