@@ -70,8 +70,20 @@ def link(src: FmuUnit, dst: FmuUnit, skip=None, keep=None):
     (fmus.protocol.connected; names containing ``skip`` left out, and with
     ``keep``, a filter of the names, only those it keeps); None if none."""
     names = protocol.connected(src.names("output", "Real"), dst.names("input", "Real"), skip)
-    names = keep(names) if keep is not None else names
+    if keep is not None:
+        kept = set(keep(names))
+        # a value left out stays at the input's start value: only where that is 0
+        # (a user's vehicle FMU may declare another)
+        names = [n for n in names if n in kept or not _starts_at_zero(dst, n)]
     return Link(src, dst, names) if names else None
+
+
+def _starts_at_zero(unit: FmuUnit, name: str) -> bool:
+    start = unit.vars[name].start
+    try:
+        return start is not None and float(start) == 0.0
+    except ValueError:
+        return False
 
 
 def _transfer(lk: Link | None) -> None:

@@ -157,6 +157,30 @@ def test_only_values_that_can_differ_from_zero_cross(reference, tmp_path_factory
                        for l in range(4))
 
 
+def test_a_value_is_left_out_only_where_the_input_starts_at_zero():
+    """A value left out stays at the input's start value: an input that
+    starts elsewhere (a user's FMU may declare so) is always set."""
+    from types import SimpleNamespace as NS
+
+    from railquake.master import cosim
+
+    class Unit:
+        def __init__(self, causality, starts):
+            self.vars = {n: NS(start=v, causality=causality) for n, v in starts.items()}
+
+        def names(self, causality, kind):
+            return [n for n, v in self.vars.items() if v.causality == causality]
+
+        def block(self, names):
+            return names
+
+    src = Unit("output", {"a": None, "b": None, "c": None, "d": None})
+    dst = Unit("input", {"a": "0", "b": "0.0", "c": "1.5", "d": None})
+    lk = cosim.link(src, dst, keep=lambda names: [])
+    assert lk.names == ["c", "d"]
+    assert cosim.link(src, Unit("input", {"a": "0"}), keep=lambda names: []) is None
+
+
 def _subsample(run, times):
     idx = [int(np.argmin(np.abs(run.time - t))) for t in times]
     from dataclasses import replace
