@@ -18,6 +18,9 @@ paper-mcm   one batch of MCM samples of the paper case: seconds per sample and
 scaling     time against frequencies, samples and spans (three points each).
 mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
+batch-steps one batch of 201 lanes of the paper case's independent PEM plan
+            through the FMUs: milliseconds per communication step (200
+            steps after 20) and the values crossing per step.
 steps       the monolithic engine's cost per step, quick and paper: the
             lane-independent work (ms per step) and the work per lane (us per
             lane and step), from the stepping loop timed at 1 and at N lanes
@@ -272,6 +275,36 @@ def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.
                fmu_values_per_lane_and_step=per_step, peak_mb=peak_mb())
 
 
+def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
+    """Milliseconds per communication step of one batch of the paper case's
+    independent PEM plan (200 frequencies) through the FMUs, after ``warm``
+    steps, and the values crossing per step: a batch of the default size
+    starting at each lane of ``starts`` (0: vertical, 1700: seismic_y).
+    The whole run is twelve such batches of 8320 steps, six per worker."""
+    from railquake.master import cosim
+
+    p = params("scenarios/paper_7_1.toml")
+    p["pem"]["n_irregularity"] = p["pem"]["n_seismic"] = 200
+    p["run"]["lanes"] = n_lanes
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    eng = cosim.CosimEngine(p)
+    H = p["cosim"]["step"]
+    for start in starts:
+        sel = pem[start:start + n_lanes]
+        with cosim.CosimRun(eng, ex.LaneSet(0, sel).table(), np.zeros(n_lanes)) as run:
+            for k in range(warm):
+                run.step(k * H, H)
+            t0 = time.perf_counter()
+            for k in range(warm, warm + steps):
+                run.step(k * H, H)
+            ms = 1e3 * (time.perf_counter() - t0) / steps
+            links = [k for k in vars(run).values() if isinstance(k, cosim.Link)]
+            report(f"batch steps paper {start}-{start + n_lanes - 1}",
+                   sources=sorted({lane.source for lane in sel}), lanes=n_lanes,
+                   ms_per_step=ms, values_per_step=sum(2 * len(k.names) for k in links),
+                   batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
+
+
 def part_mono(path="scenarios/quick.toml", n_lanes=40):
     p = params(path)
     lanes, grav = pem_batch(p, n_lanes, mean=True)
@@ -284,7 +317,7 @@ def part_mono(path="scenarios/quick.toml", n_lanes=40):
 
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
-         "steps": part_steps, "mono": part_mono}
+         "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps}
 
 
 def main() -> None:

@@ -216,7 +216,7 @@ class CosimRun:
         return out
 
     def loop(self, n_real, out_every, progress, extremes=True, t_from=0.0):
-        p, u, gs = self.p, self.u, self.gs
+        p, u = self.p, self.u
         dt, H = p["solver"]["dt"], p["cosim"]["step"]
         m = int(round(H / dt))
         if out_every % m:
@@ -224,41 +224,48 @@ class CosimRun:
                              f"cosim.step / solver.dt ({m})")
         duration = float(u["structure"].get_real(["duration"])[0])
         n_comm = int(round(duration / H))
-        veh, st, exc = u["vehicle"], u["structure"], u["excitation"]
         rec = Recorder(out_every // m, extremes, t_from, self.channels,
                        f"reduce cosim.step (now {H} s) or solver.dt")
         rec.add(0, 0.0, self._read_channels())
         for k in range(n_comm):
             t = k * H
-            exc.do("doStep", t, H)
-            _transfer(self.l_exc)
-            _transfer(self.l_ground)
-            if gs:
-                st.do("doStep", t, H)
-                self.l_q.transfer()
-                self._check(t + H)
-                veh.do("doStep", t, H)
-                self.l_f.transfer()
-                if rec.wants(k + 1):
-                    rec.add(k + 1, t + H, self._read_channels())
-            else:
-                # as a generic FMI master (libcosim): every output is read
-                # right after the steps, before any new input is set
-                st.do("doStep", t, H)
-                veh.do("doStep", t, H)
-                self.l_q.fetch()
-                self.l_f.fetch()
-                self._check(t + H)
-                if rec.wants(k + 1):
-                    rec.add(k + 1, t + H, self._read_channels())
-                self.l_q.deliver()
-                self.l_f.deliver()
+            self.step(t, H, (lambda: rec.add(k + 1, t + H, self._read_channels()))
+                      if rec.wants(k + 1) else None)
             if progress is not None:
                 progress(k + 1, n_comm)
         res = rec.result(self.channels, _time.perf_counter() - self.t0, n_comm * m)
         res.values = res.values[:, :, :n_real]
         res.max, res.min = res.max[:, :n_real], res.min[:, :n_real]
         return res
+
+    def step(self, t: float, H: float, record=None) -> None:
+        """One communication step [t, t + H] of the three units; ``record()``
+        (if given) reads the channels at t + H, before a Jacobi master sets
+        the new inputs."""
+        veh, st, exc = self.u["vehicle"], self.u["structure"], self.u["excitation"]
+        exc.do("doStep", t, H)
+        _transfer(self.l_exc)
+        _transfer(self.l_ground)
+        if self.gs:
+            st.do("doStep", t, H)
+            self.l_q.transfer()
+            self._check(t + H)
+            veh.do("doStep", t, H)
+            self.l_f.transfer()
+            if record is not None:
+                record()
+            return
+        # as a generic FMI master (libcosim): every output is read right
+        # after the steps, before any new input is set
+        st.do("doStep", t, H)
+        veh.do("doStep", t, H)
+        self.l_q.fetch()
+        self.l_f.fetch()
+        self._check(t + H)
+        if record is not None:
+            record()
+        self.l_q.deliver()
+        self.l_f.deliver()
 
     def _check(self, t: float) -> None:
         """Wheelset displacements must stay finite and below 1 m (or rad)."""
