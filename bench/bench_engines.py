@@ -18,6 +18,8 @@ paper-mcm   one batch of MCM samples of the paper case: seconds per sample and
 scaling     time against frequencies, samples and spans (three points each).
 mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
+marshal     nanoseconds per value of fmi2GetReal / fmi2SetReal (quick case,
+            129 lanes, blocks of thousands of values).
 batch-steps one batch of 201 lanes of the paper case's independent PEM plan
             through the FMUs: milliseconds per communication step (200
             steps after 20) and the values crossing per step.
@@ -305,6 +307,32 @@ def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
                    batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
 
 
+def part_marshal(path="scenarios/quick.toml", n_lanes=129, reps=50):
+    """Nanoseconds per value of one fmi2GetReal / fmi2SetReal through
+    pythonfmu, our slave's Python side included: the wheelset motion and
+    the suspension forces of a batch of ``n_lanes`` PEM lanes, read with
+    the outputs already computed (the cost of the boundary alone) and set
+    into the other unit."""
+    import timeit
+
+    from railquake.master import cosim
+
+    p = params(path)
+    p["run"]["lanes"] = n_lanes
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    H = p["cosim"]["step"]
+    eng = cosim.CosimEngine(p)
+    with cosim.CosimRun(eng, ex.LaneSet(0, pem[:n_lanes]).table(), np.zeros(n_lanes)) as run:
+        for k in range(5):
+            run.step(k * H, H)
+        for name, lk in (("motion", run.l_q), ("forces", run.l_f)):
+            lk.src.get(lk.get)  # the outputs computed once
+            per = lambda fn: min(timeit.repeat(fn, number=reps, repeat=5)) / reps / len(lk.names)
+            report(f"marshal {Path(path).stem} {name}", values=len(lk.names),
+                   get_ns_per_value=1e9 * per(lambda: lk.src.get(lk.get)),
+                   set_ns_per_value=1e9 * per(lambda: lk.dst.set(lk.put, lk.get.val)))
+
+
 def part_mono(path="scenarios/quick.toml", n_lanes=40):
     p = params(path)
     lanes, grav = pem_batch(p, n_lanes, mean=True)
@@ -317,7 +345,8 @@ def part_mono(path="scenarios/quick.toml", n_lanes=40):
 
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
-         "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps}
+         "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
+         "marshal": part_marshal}
 
 
 def main() -> None:
