@@ -37,7 +37,7 @@ class ContactOps:
     Hy2: sp.csr_matrix
 
     def __post_init__(self):
-        self._L = self._L1 = None
+        self._L = self._L1 = self._L2 = None
         self.stacked = None  # [L; L1; L2] as one array, if the structure gives it
 
     @classmethod
@@ -46,7 +46,7 @@ class ContactOps:
         first and second x-derivatives (the H's are views)."""
         n = len(d0) // 2
         ops = cls(d0[:n], d1[:n], d2[:n], d0[n:], d1[n:], d2[n:])
-        ops._L, ops._L1 = d0, d1
+        ops._L, ops._L1, ops._L2 = d0, d1, d2
         return ops
 
     @property
@@ -61,6 +61,12 @@ class ContactOps:
         if self._L1 is None:
             self._L1 = _vstack(self.Hz1, self.Hy1)
         return self._L1
+
+    @property
+    def L2(self):
+        if self._L2 is None:
+            self._L2 = _vstack(self.Hz2, self.Hy2)
+        return self._L2
 
 
 def _vstack(a, b):

@@ -93,21 +93,13 @@ def port_inputs(ops, speed: float, u, ud, values):
 
 
 def port_accelerations(ops, speed: float, u, ud, ua, values):
-    """Second time derivative of the port inputs following the contacts."""
+    """Second time derivative of the port inputs following the contacts:
+    the rails' acceleration at the contacts, L u'' + 2 v L1 u' + v^2 L2 u
+    (vertical rows then lateral), plus the irregularities'."""
     rz, ry = contact_mod.rail_irregularity(values)
-    _, _, az, _, _, ay = rail_at_contacts(ops, speed, u, ud, ua)
-    return np.vstack([az + rz[2], ay + ry[2]])
-
-
-def rail_at_contacts(ops, speed: float, u, ud, ua):
-    """Rail displacement, velocity and acceleration at every contact
-    (following it): (z, vz, az, y, vy, ay), each (n_c, lanes)."""
-    z, y = ops.Hz @ u, ops.Hy @ u
-    vz = ops.Hz @ ud + speed * (ops.Hz1 @ u)
-    vy = ops.Hy @ ud + speed * (ops.Hy1 @ u)
-    az = ops.Hz @ ua + 2 * speed * (ops.Hz1 @ ud) + speed**2 * (ops.Hz2 @ u)
-    ay = ops.Hy @ ua + 2 * speed * (ops.Hy1 @ ud) + speed**2 * (ops.Hy2 @ u)
-    return z, vz, az, y, vy, ay
+    a = ops.L @ ua + (2 * speed) * (ops.L1 @ ud) + speed**2 * (ops.L2 @ u)
+    n = len(a) // 2
+    return np.vstack([a[:n] + rz[2], a[n:] + ry[2]])
 
 
 def vertical_contact_force(contacts, ops, u, ud, ua, values, Fz, gravity) -> np.ndarray:
