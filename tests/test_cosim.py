@@ -118,13 +118,14 @@ def test_step_study_converges_and_stays_stable(reference, default_step, tmp_path
         assert worst[0] < 0.01
 
 
-def test_only_values_that_can_differ_from_zero_cross(reference, tmp_path_factory):
+def test_only_values_that_can_differ_from_zero_cross(tmp_path_factory):
     """The links of a batch leave out what the lane table makes zero at
     every instant (fmus.protocol.exchanged): the mean lane has no
     irregularity, a PEM lane only its own source, an idle (padding) lane
     nothing at all; samples and the motion and forces of live lanes cross
     whole.  That these are zero is tests/test_excitation.py's; that the
-    results do not change, the 1 % test above (and bench/same_numerics.py)."""
+    results do not change, the 1 % test above (and, bit for bit against the
+    code before the change, docs/performance.md)."""
     from railquake.fmus import interface as nm
 
     p = quick()
