@@ -80,13 +80,12 @@ class Signal:
         """Second derivative (held over the step, or from the Hermite
         polynomial: at the ends of a quintic the accelerations given)."""
         if self.at_end:
-            t0, v0, r0, _ = self.prev
+            t0, v0, r0, a0 = self.prev
             t1, v1, r1, a1 = self.cur
             h = t1 - t0
             if h <= 0:
                 return a1 if a1 is not None else 0 * v1
             s = (t - t0) / h
-            a0 = self.prev[3]
             if a0 is not None and a1 is not None:
                 if abs(s) < _END or abs(s - 1) < _END:
                     return a0.copy() if s < 0.5 else a1.copy()
