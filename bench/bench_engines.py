@@ -248,8 +248,7 @@ def fmu_values_per_lane(path="scenarios/quick.toml"):
     out = {}
     for kind, (lanes, gravity) in kinds.items():
         with cosim.CosimRun(eng, lanes.table(), np.array([gravity])) as run:
-            links = [k for k in vars(run).values() if isinstance(k, cosim.Link)]
-            out[kind] = (sum(2 * len(k.names) for k in links) + len(eng.channels)) / m
+            out[kind] = (run.values_per_step() + len(eng.channels)) / m
     return out
 
 
@@ -300,10 +299,9 @@ def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
             for k in range(warm, warm + steps):
                 run.step(k * H, H)
             ms = 1e3 * (time.perf_counter() - t0) / steps
-            links = [k for k in vars(run).values() if isinstance(k, cosim.Link)]
             report(f"batch steps paper {start}-{start + n_lanes - 1}",
                    sources=sorted({lane.source for lane in sel}), lanes=n_lanes,
-                   ms_per_step=ms, values_per_step=sum(2 * len(k.names) for k in links),
+                   ms_per_step=ms, values_per_step=run.values_per_step(),
                    batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
 
 

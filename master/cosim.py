@@ -166,6 +166,16 @@ class CosimRun:
             self.close()
             raise
 
+    @property
+    def links(self) -> list:
+        """The links of the run (a None link, nothing to pass, left out)."""
+        return [lk for lk in (self.l_exc, self.l_ground, self.l_q, self.l_f) if lk is not None]
+
+    def values_per_step(self) -> int:
+        """Values read and written per communication step by the links (the
+        channels read come on top)."""
+        return sum(2 * len(lk.names) for lk in self.links)
+
     def __enter__(self):
         return self
 
