@@ -38,6 +38,7 @@ import argparse
 import json
 import resource
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -132,13 +133,48 @@ def with_mv(p, res) -> set:
     return {n for n, v in peak.items() if v > 1e-6 * top[unit[n]]}
 
 
+class TreeMemory:
+    """The largest resident set of this process and its workers together,
+    sampled every ``every`` seconds in a thread (psutil, which the test
+    extra brings; None without it)."""
+
+    def __init__(self, every: float = 2.0):
+        self.every, self.peak, self._stop = every, None, threading.Event()
+
+    def _sample(self) -> None:
+        import psutil
+
+        me = psutil.Process()
+        while not self._stop.wait(self.every):
+            rss = 0
+            for proc in [me, *me.children(recursive=True)]:
+                try:
+                    rss += proc.memory_info().rss
+                except psutil.Error:  # a worker that just ended
+                    pass
+            self.peak = max(self.peak or 0, rss / 2**20)
+
+    def __enter__(self):
+        try:
+            import psutil  # noqa: F401
+        except ImportError:
+            return self
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+
+
 def run_end_to_end(label, sc: Scenario, method="pem", engine="cosim", workers=0):
     OUT.mkdir(parents=True, exist_ok=True)
     out = OUT / f"{label}.h5"
     t0 = time.perf_counter()
-    execute(sc, method, engine, out, workers, progress=False)
+    with TreeMemory() as mem:
+        execute(sc, method, engine, out, workers, progress=False)
     return report(label, method=method, engine=engine, wall_s=time.perf_counter() - t0,
-                  peak_mb=peak_mb())
+                  peak_mb=peak_mb(), peak_all_processes_mb=mem.peak)
 
 
 def scenario(path, **changes) -> Scenario:
@@ -150,11 +186,12 @@ def part_quick():
     run_end_to_end("quick PEM cosim (make run)", scenario("scenarios/quick.toml"))
 
 
-def lanes_per_worker(p, workers: int = 2, most: int = 640) -> int:
+def lanes_per_worker(p, workers: int = 2, most: int | None = None) -> int:
     """Lanes per batch that give every worker the same number of equal
     batches (each batch pays the same fixed per-step work), at most ``most``
-    lanes (every lane is a set of FMI variables: the paper's structure unit
-    has about 1000 per lane)."""
+    lanes (default the scenario's run.lanes: every lane is a set of FMI
+    variables, the paper's structure unit has about 1300 per lane)."""
+    most = most or p["run"]["lanes"]
     n = len(ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)[0]) + 1
     rounds = -(-n // (workers * most))
     return -(-n // (workers * rounds))

@@ -18,6 +18,12 @@ from fmpy import calloc, free
 
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
+# values per fmi2GetReal / fmi2SetReal call.  pythonfmu turns every value
+# reference and value into a Python object per call; above some 10^4 of
+# them a call costs about twice as much per value (paper batch of 201
+# lanes: 166 against 62-88 ns per value read, 175 against 93-99 written;
+# docs/performance.md, "Values per call"), so a block goes in slices.
+CHUNK = 8192
 
 
 class UnitError(RuntimeError):
@@ -26,14 +32,18 @@ class UnitError(RuntimeError):
 
 @dataclass
 class Block:
-    """Value references of a set of variables with a value buffer."""
+    """Value references of a set of variables with a value buffer, and the
+    (references, count, values) pointers of its slices of at most CHUNK."""
 
     vr: np.ndarray
     val: np.ndarray
 
     def __post_init__(self):
-        self.p_vr = self.vr.ctypes.data_as(_P_VR)
-        self.p_val = self.val.ctypes.data_as(_P_R)
+        vr, val = self.vr.ctypes.data, self.val.ctypes.data
+        self.slices = [(ctypes.cast(vr + i * self.vr.itemsize, _P_VR),
+                        min(CHUNK, len(self.vr) - i),
+                        ctypes.cast(val + i * self.val.itemsize, _P_R))
+                       for i in range(0, len(self.vr), CHUNK)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,12 +151,14 @@ class FmuUnit:
 
     # ---------------------------------------------------------------- I/O
     def get(self, b: Block) -> np.ndarray:
-        self._call(self.fmu.fmi2GetReal, self.fmu.component, b.p_vr, len(b.vr), b.p_val)
+        for p_vr, n, p_val in b.slices:
+            self._call(self.fmu.fmi2GetReal, self.fmu.component, p_vr, n, p_val)
         return b.val
 
     def set(self, b: Block, values) -> None:
         b.val[:] = values
-        self._call(self.fmu.fmi2SetReal, self.fmu.component, b.p_vr, len(b.vr), b.p_val)
+        for p_vr, n, p_val in b.slices:
+            self._call(self.fmu.fmi2SetReal, self.fmu.component, p_vr, n, p_val)
 
     def set_values(self, values: dict) -> None:
         """Set parameters of any type by name (at set-up, not the hot path)."""
