@@ -19,10 +19,12 @@ scaling     time against frequencies, samples and spans (three points each).
 mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
 marshal     nanoseconds per value of fmi2GetReal / fmi2SetReal (quick case,
-            129 lanes, blocks of thousands of values).
+            129 lanes, and paper case, 201 lanes), each link in one call and
+            in the master's slices.
 batch-steps one batch of 201 lanes of the paper case's independent PEM plan
-            through the FMUs: milliseconds per communication step (200
-            steps after 20) and the values crossing per step.
+            through the FMUs and the monolithic engine: milliseconds per
+            communication step (200 steps after 20), their ratio and the
+            values crossing per step.
 steps       the monolithic engine's cost per step, quick and paper: the
             lane-independent work (ms per step) and the work per lane (us per
             lane and step), from the stepping loop timed at 1 and at N lanes
@@ -315,57 +317,85 @@ def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.
 
 def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
     """Milliseconds per communication step of one batch of the paper case's
-    independent PEM plan (200 frequencies) through the FMUs, after ``warm``
-    steps, and the values crossing per step: a batch of the default size
-    starting at each lane of ``starts`` (0: vertical, 1700: seismic_y).
-    The whole run is twelve such batches of 8320 steps, six per worker."""
+    independent PEM plan (200 frequencies) through the FMUs and through the
+    monolithic engine, after ``warm`` steps, the channels read every
+    run.output_every steps as the runs do, and the values crossing per
+    step: a batch of the default size starting at each lane of ``starts``
+    (0: vertical, 1700: seismic_y).  The whole run is twelve such batches
+    of 8320 steps, six per worker."""
     from railquake.master import cosim
 
     p = params("scenarios/paper_7_1.toml")
     p["pem"]["n_irregularity"] = p["pem"]["n_seismic"] = 200
     p["run"]["lanes"] = n_lanes
+    every = p["run"]["output_every"]
     pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
-    eng = cosim.CosimEngine(p)
+    eng, mono = cosim.CosimEngine(p), Monolithic(System(p))
     H = p["cosim"]["step"]
     for start in starts:
-        sel = pem[start:start + n_lanes]
-        with cosim.CosimRun(eng, ex.LaneSet(0, sel).table(), np.zeros(n_lanes)) as run:
-            for k in range(warm):
-                run.step(k * H, H)
-            t0 = time.perf_counter()
-            for k in range(warm, warm + steps):
-                run.step(k * H, H)
+        sel = ex.LaneSet(0, pem[start:start + n_lanes])
+        grav = np.zeros(n_lanes)
+        with cosim.CosimRun(eng, sel.table(), grav) as run:
+            read = run._read_channels
+            for k in range(warm + steps):
+                if k == warm:
+                    t0 = time.perf_counter()
+                run.step(k * H, H, read if (k + 1) % every == 0 else None)
             ms = 1e3 * (time.perf_counter() - t0) / steps
-            report(f"batch steps paper {start}-{start + n_lanes - 1}",
-                   sources=sorted({lane.source for lane in sel}), lanes=n_lanes,
-                   ms_per_step=ms, values_per_step=run.values_per_step(),
-                   batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
+            values = run.values_per_step()
+        exc = sel.excitation(p, mono.speed)
+        st = mono.begin(exc, grav)
+        for k in range(warm + steps):
+            if k == warm:
+                t0 = time.perf_counter()
+            st = mono.advance(st, exc, grav)
+            if (k + 1) % every == 0:
+                mono.outputs(st.t, st.X, st.V, st.A, st.ops, st.values, grav)
+        ms_mono = 1e3 * (time.perf_counter() - t0) / steps
+        report(f"batch steps paper {start}-{start + n_lanes - 1}",
+               sources=sorted({lane.source for lane in pem[start:start + n_lanes]}),
+               lanes=n_lanes, ms_per_step=ms, ms_per_step_monolithic=ms_mono,
+               ratio=ms / ms_mono, values_per_step=values,
+               batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
 
 
-def part_marshal(path="scenarios/quick.toml", n_lanes=129, reps=50):
+def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.toml", 201)),
+                 reps=10):
     """Nanoseconds per value of one fmi2GetReal / fmi2SetReal through
-    pythonfmu, our slave's Python side included: the wheelset motion and
-    the suspension forces of a batch of ``n_lanes`` PEM lanes, read with
+    pythonfmu, our slave's Python side included: the wheelset motion, the
+    suspension forces and the excitation of a batch of PEM lanes, read with
     the outputs already computed (the cost of the boundary alone) and set
-    into the other unit."""
+    into the other unit; each link in one call and in slices of
+    master.fmu_unit.CHUNK values (what the master does)."""
     import timeit
 
-    from railquake.master import cosim
+    from railquake.master import cosim, fmu_unit
 
-    p = params(path)
-    p["run"]["lanes"] = n_lanes
-    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
-    H = p["cosim"]["step"]
-    eng = cosim.CosimEngine(p)
-    with cosim.CosimRun(eng, ex.LaneSet(0, pem[:n_lanes]).table(), np.zeros(n_lanes)) as run:
-        for k in range(5):
-            run.step(k * H, H)
-        for name, lk in (("motion", run.l_q), ("forces", run.l_f)):
-            lk.src.get(lk.get)  # the outputs computed once
-            per = lambda fn: min(timeit.repeat(fn, number=reps, repeat=5)) / reps / len(lk.names)
-            report(f"marshal {Path(path).stem} {name}", values=len(lk.names),
-                   get_ns_per_value=1e9 * per(lambda: lk.src.get(lk.get)),
-                   set_ns_per_value=1e9 * per(lambda: lk.dst.set(lk.put, lk.get.val)))
+    chunk = fmu_unit.CHUNK
+    for path, n_lanes in cases:
+        p = params(path)
+        p["run"]["lanes"] = n_lanes
+        p["pem"]["n_irregularity"] = p["pem"]["n_seismic"] = 200  # enough vertical lanes
+        pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+        H = p["cosim"]["step"]
+        eng = cosim.CosimEngine(p)
+        with cosim.CosimRun(eng, ex.LaneSet(0, pem[:n_lanes]).table(),
+                            np.zeros(n_lanes)) as run:
+            for k in range(5):
+                run.step(k * H, H)
+            for name, lk in (("motion", run.l_q), ("forces", run.l_f), ("excitation", run.l_exc)):
+                lk.src.get(lk.get)  # the outputs computed once
+                out = {}
+                for label, size in (("one_call", 10**9), ("slices", chunk)):
+                    fmu_unit.CHUNK = size
+                    get, put = lk.src.block(lk.names), lk.dst.block(lk.names)
+                    per = lambda fn: (min(timeit.repeat(fn, number=reps, repeat=5)) / reps
+                                      / len(lk.names))
+                    out[f"get_ns_{label}"] = 1e9 * per(lambda: lk.src.get(get))
+                    out[f"set_ns_{label}"] = 1e9 * per(lambda: lk.dst.set(put, get.val))
+                fmu_unit.CHUNK = chunk
+                report(f"marshal {Path(path).stem} {name}", lanes=n_lanes,
+                       values=len(lk.names), chunk=chunk, **out)
 
 
 def part_mono(path="scenarios/quick.toml", n_lanes=40):

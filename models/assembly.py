@@ -20,12 +20,14 @@ class Assembler:
         dofs = np.asarray(dofs)
         mat = np.asarray(mat, dtype=float)
         keep = dofs >= 0
-        if not keep.any():
+        if keep.all():
+            d, m = dofs, mat
+        elif keep.any():
+            d, m = dofs[keep], mat[np.ix_(keep, keep)]
+        else:
             return
-        d = dofs[keep]
-        m = mat[np.ix_(keep, keep)]
-        r, c = np.meshgrid(d, d, indexing="ij")
-        self._t[which].append((r.ravel(), c.ravel(), m.ravel()))
+        # the (row, column) of every entry, row-major as m.flatten() (a copy)
+        self._t[which].append((np.repeat(d, len(d)), np.tile(d, len(d)), m.flatten()))
 
     def add_spring(self, dofs, row, k: float, c: float = 0.0) -> None:
         """Spring (and damper) on the relative displacement ``row . u[dofs]``."""

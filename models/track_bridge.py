@@ -318,6 +318,22 @@ def _add_ca_layer(asm, slabs, girders, layout, p) -> None:
     zg = s["height"] - s["thickness"] / 2  # CA interface above the girder centroid
     w2 = s["width"] ** 2 / 12.0
     girder_at = {round(g.pos[0], 6): g for g in girders}
+    units = {}  # element matrices by (length, component, on the bridge): most repeat
+
+    def unit_of(l, comp, on_bridge):
+        def upper(xi):
+            rr = beam.track_rows(xi, l)
+            return rr[comp] - zs * rr["rx"] if comp == "y" else rr[comp]
+
+        def lower(xi):
+            rr = beam.track_rows(xi, l)
+            return rr[comp] - zg * rr["rx"] if comp == "y" else rr[comp]
+
+        key = (l, comp, on_bridge)  # exact: the same matrices as computed one by one
+        if key not in units:
+            units[key] = beam.distributed_coupling(l, upper, lower if on_bridge else None)
+        return units[key]
+
     for slab in slabs:
         g = girder_at.get(round(slab.pos[0], 6))
         on_bridge = g is not None and len(g.pos) == len(slab.pos)
@@ -328,15 +344,7 @@ def _add_ca_layer(asm, slabs, girders, layout, p) -> None:
             gd = np.concatenate([g.dofs[e], g.dofs[e + 1]]) if on_bridge else None
             for comp, k, c in (("y", props[0], props[2]), ("z", props[1], props[3]),
                                ("rx", props[1] * w2, props[3] * w2)):
-                def upper(xi, comp=comp):
-                    rr = beam.track_rows(xi, l)
-                    return rr[comp] - zs * rr["rx"] if comp == "y" else rr[comp]
-
-                def lower(xi, comp=comp):
-                    rr = beam.track_rows(xi, l)
-                    return rr[comp] - zg * rr["rx"] if comp == "y" else rr[comp]
-
-                unit = beam.distributed_coupling(l, upper, lower if on_bridge else None)
+                unit = unit_of(l, comp, on_bridge)
                 dofs = sd if gd is None else np.concatenate([sd, gd])
                 if k:
                     asm.add("K", dofs, k * unit)

@@ -158,6 +158,33 @@ def test_only_values_that_can_differ_from_zero_cross(tmp_path_factory):
                        for l in range(4))
 
 
+def test_a_block_crosses_in_slices(tmp_path_factory, monkeypatch):
+    """A block longer than master.fmu_unit.CHUNK is read and set in slices
+    (pythonfmu's per-call lists are dearer per value when long): the same
+    values as in one call, every slice's references and values in place."""
+    from railquake.master import fmu_unit
+
+    p = quick()
+    p["run"]["lanes"] = 2
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    eng = CosimEngine(p, fmu_dir=tmp_path_factory.mktemp("fmus_slices"))
+    with CosimRun(eng, ex.LaneSet(1, pem[:1]).table(), np.array([1.0, 0.0])) as run:
+        for k in range(3):
+            run.step(k * 1e-3, 1e-3)
+        st, names = run.u["structure"], run.l_q.names
+        whole = st.get(st.block(names)).copy()
+        monkeypatch.setattr(fmu_unit, "CHUNK", 7)
+        sliced = st.block(names)
+        assert len(sliced.slices) == -(-len(names) // 7) > 1
+        assert np.array_equal(st.get(sliced), whole)
+        # set in slices, read back in one call: every value where it belongs
+        veh, inputs = run.u["vehicle"], run.l_q.names
+        values = np.arange(1.0, len(inputs) + 1)
+        veh.set(veh.block(inputs), values)
+        monkeypatch.setattr(fmu_unit, "CHUNK", 10**9)
+        assert np.array_equal(veh.get(veh.block(inputs)), values)
+
+
 def test_a_value_is_left_out_only_where_the_input_starts_at_zero():
     """A value left out stays at the input's start value: an input that
     starts elsewhere (a user's FMU may declare so) is always set."""
