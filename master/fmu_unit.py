@@ -19,10 +19,11 @@ from fmpy import calloc, free
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
 # values per fmi2GetReal / fmi2SetReal call.  pythonfmu turns every value
-# reference and value into a Python object per call; above some 10^4 of
-# them a call costs about twice as much per value (paper batch of 201
-# lanes: 166 against 62-88 ns per value read, 175 against 93-99 written;
-# docs/performance.md, "Values per call"), so a block goes in slices.
+# reference and value into a Python object per call; inside a step, calls
+# of tens of thousands of values cost more per value than slices of them (a
+# paper batch of 201 lanes: 57-150 against 53-74 ms per step; timed alone
+# the cost per value does not depend on the length; docs/performance.md,
+# "Values per call"), so a block goes in slices.
 CHUNK = 8192
 
 

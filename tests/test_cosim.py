@@ -160,7 +160,7 @@ def test_only_values_that_can_differ_from_zero_cross(tmp_path_factory):
 
 def test_a_block_crosses_in_slices(tmp_path_factory, monkeypatch):
     """A block longer than master.fmu_unit.CHUNK is read and set in slices
-    (pythonfmu's per-call lists are dearer per value when long): the same
+    (long calls cost more per value inside a step): the same
     values as in one call, every slice's references and values in place."""
     from railquake.master import fmu_unit
 
