@@ -20,7 +20,8 @@ mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
 marshal     nanoseconds per value of fmi2GetReal / fmi2SetReal (quick case,
             129 lanes, and paper case, 201 lanes), each link in one call and
-            in the master's slices.
+            in the master's slices; and what of it is our slave's conversion
+            of pythonfmu's Python lists.
 batch-steps one batch of 201 lanes of the paper case's independent PEM plan
             through the FMUs and the monolithic engine: milliseconds per
             communication step (200 steps after 20), their ratio and the
@@ -396,6 +397,29 @@ def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.tom
                 fmu_unit.CHUNK = chunk
                 report(f"marshal {Path(path).stem} {name}", lanes=n_lanes,
                        values=len(lk.names), chunk=chunk, **out)
+    list_conversion(chunk, reps)
+
+
+def list_conversion(n: int, reps: int = 10) -> None:
+    """Nanoseconds per value of what our slave does with pythonfmu's Python
+    lists (fmus.base get_real / set_real), on lists of n fresh objects as
+    pythonfmu builds them: the value references to an index array, the
+    values to a float array, the array of outputs back to a list; and the
+    check a cache of the reference arrays would need instead (comparing
+    the list with the one seen before)."""
+    import timeit
+
+    refs = [int(i) for i in np.arange(10**5, 10**5 + n)]
+    seen = [int(i) for i in np.arange(10**5, 10**5 + n)]  # equal, other objects
+    vals = [float(i) for i in range(n)]
+    arr = np.zeros(n)
+    cases = {"refs_to_array": lambda: np.asarray(refs, dtype=np.intp),
+             "values_to_array": lambda: np.asarray(vals, dtype=float),
+             "array_to_list": lambda: arr.tolist(),
+             "refs_equal_to_cached": lambda: refs == seen}
+    out = {k: 1e9 * min(timeit.repeat(fn, number=reps * 10, repeat=5)) / (reps * 10) / n
+           for k, fn in cases.items()}
+    report("marshal list conversion (ns per value)", values=n, **out)
 
 
 def part_mono(path="scenarios/quick.toml", n_lanes=40):
