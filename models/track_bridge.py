@@ -321,6 +321,10 @@ def _add_ca_layer(asm, slabs, girders, layout, p) -> None:
     units = {}  # element matrices by (length, component, on the bridge): most repeat
 
     def unit_of(l, comp, on_bridge):
+        key = (l, comp, on_bridge)  # exact: the same matrices as computed one by one
+        if key in units:
+            return units[key]
+
         def upper(xi):
             rr = beam.track_rows(xi, l)
             return rr[comp] - zs * rr["rx"] if comp == "y" else rr[comp]
@@ -329,9 +333,7 @@ def _add_ca_layer(asm, slabs, girders, layout, p) -> None:
             rr = beam.track_rows(xi, l)
             return rr[comp] - zg * rr["rx"] if comp == "y" else rr[comp]
 
-        key = (l, comp, on_bridge)  # exact: the same matrices as computed one by one
-        if key not in units:
-            units[key] = beam.distributed_coupling(l, upper, lower if on_bridge else None)
+        units[key] = beam.distributed_coupling(l, upper, lower if on_bridge else None)
         return units[key]
 
     for slab in slabs:
