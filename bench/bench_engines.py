@@ -232,18 +232,19 @@ def part_scaling():
                                                           bridge__n_spans=spans))
 
 
-def _stepping(mono, p, n_lanes: int, steps: int):
-    """CPU and wall seconds of ``steps`` steps (advance + outputs) of a batch
-    of the mean lane and n_lanes - 1 pseudo-excitation lanes."""
-    lanes, grav = pem_batch(p, n_lanes - 1, mean=True)
+def _stepping(mono, p, lanes, gravity, steps: int, warm: int = 0, every: int = 1):
+    """CPU and wall seconds of ``steps`` steps of a batch (advance, and the
+    outputs every ``every``-th step as the runs do), after ``warm`` steps."""
     exc = lanes.excitation(p, mono.speed)
-    grav = np.asarray(grav, float)
+    grav = np.asarray(gravity, float)
     st = mono.begin(exc, grav)
-    c0, w0 = time.process_time(), time.perf_counter()
-    for _ in range(steps):
+    for k in range(warm + steps):
+        if k == warm:
+            c0, w0 = time.process_time(), time.perf_counter()
         st = mono.advance(st, exc, grav)
-        mono.outputs(st.t, st.X, st.V, st.A, st.ops, st.values, grav)
-    return time.process_time() - c0, time.perf_counter() - w0, len(grav)
+        if (k + 1) % every == 0:
+            mono.outputs(st.t, st.X, st.V, st.A, st.ops, st.values, grav)
+    return time.process_time() - c0, time.perf_counter() - w0
 
 
 def _floor(n: int, rows: int, reps: int = 20):
@@ -296,8 +297,11 @@ def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.
     for path, n, steps in cases:
         p = params(path)
         mono = Monolithic(System(p))
-        c1, w1, _ = _stepping(mono, p, 1, steps)
-        cn, wn, n = _stepping(mono, p, n, steps)
+        # the mean lane alone, then with n - 1 pseudo-excitation lanes
+        c1, w1 = _stepping(mono, p, *pem_batch(p, 0, mean=True), steps)
+        lanes, grav = pem_batch(p, n - 1, mean=True)
+        cn, wn = _stepping(mono, p, lanes, grav, steps)
+        n = len(grav)
         fixed = lambda a, b: 1e3 * (a * n - b) / (n - 1) / steps
         lane = lambda a, b: 1e6 * (b - a) / (n - 1) / steps
         nr = mono.sys.contacts.n * 2
@@ -344,15 +348,7 @@ def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
                 run.step(k * H, H, read if (k + 1) % every == 0 else None)
             ms = 1e3 * (time.perf_counter() - t0) / steps
             values = run.values_per_step()
-        exc = sel.excitation(p, mono.speed)
-        st = mono.begin(exc, grav)
-        for k in range(warm + steps):
-            if k == warm:
-                t0 = time.perf_counter()
-            st = mono.advance(st, exc, grav)
-            if (k + 1) % every == 0:
-                mono.outputs(st.t, st.X, st.V, st.A, st.ops, st.values, grav)
-        ms_mono = 1e3 * (time.perf_counter() - t0) / steps
+        ms_mono = 1e3 * _stepping(mono, p, sel, grav, steps, warm, every)[1] / steps
         report(f"batch steps paper {start}-{start + n_lanes - 1}",
                sources=sorted({lane.source for lane in pem[start:start + n_lanes]}),
                lanes=n_lanes, ms_per_step=ms, ms_per_step_monolithic=ms_mono,
