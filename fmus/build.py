@@ -11,8 +11,8 @@ Built FMUs are kept in a cache (``~/.cache/railquake/fmus``, or
 ``$RAILQUAKE_CACHE/fmus``) under a key of the source code, the resolved
 scenario, the lane count and the variant, so a stale FMU is never reused and
 ``railquake run`` and ``railquake build-fmus`` share them; processes that
-need the same unit at once build it once (a lock file beside it).  ``build-fmus
---out DIR`` copies them to ``DIR/<Unit>.fmu`` next to ``DIR/<scenario>.ssp``.
+need the same unit at once build it once (a lock file beside it).  ``railquake
+build-fmus`` (master.build_fmus) copies them out.
 """
 from __future__ import annotations
 
@@ -200,32 +200,3 @@ def build_all(scenario_text: str, lanes: int = 1, out_dir=None,
               variant: str = "ice3_23dof", log=None) -> dict:
     return {kind: build_unit(kind, scenario_text, lanes, out_dir, variant, log)
             for kind in UNITS}
-
-
-def build_command(args) -> int:
-    """``railquake build-fmus [--scenario S] [--lanes N] --out DIR``: the
-    three units as DIR/<Unit>.fmu and the scenario's SSP as DIR/<name>.ssp
-    (which holds the one-lane units, for a gravity run in another master);
-    with ``--system`` the coupled system as one FMU (master.system_fmu)."""
-    if getattr(args, "system", False):
-        from railquake.master.system_fmu import system_command
-
-        return system_command(args)
-    from railquake.master.scenario import Scenario, load, to_toml
-    from railquake.master.ssp import write_ssp
-    from railquake.models.parameters import resolve
-
-    sc = load(args.scenario) if args.scenario else Scenario(None, "", resolve({}))
-    p = sc.params
-    paths = build_all(to_toml(p), args.lanes, None, p["train"]["vehicle_model"], log=print)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for kind, path in paths.items():
-        dest = out / path.name
-        part = dest.with_name(dest.name + ".part")
-        shutil.copyfile(path, part)
-        part.replace(dest)
-        print(f"{kind:10s} {dest}")
-    ssp = write_ssp(sc, out / f"{sc.name}.ssp")
-    print(f"{'ssp':10s} {ssp}")
-    return 0

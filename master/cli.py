@@ -129,7 +129,7 @@ def _dispatch(args) -> int:
 
         return report_command(args)
     if args.command == "build-fmus":
-        from railquake.fmus.build import build_command
+        from .build_fmus import build_command
 
         return build_command(args)
     if args.command == "ssd":
