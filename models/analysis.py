@@ -3,7 +3,7 @@ data: the analysis window, the PEM statistics (PSDs, variances, SD, Eq. 30
 extremes, dominant frequencies) and the MCM reductions (sample mean and SD,
 window extremes, VR1).  ``master.results`` only writes what this returns.
 
-The analysis window (DESIGN.md 8, docs/results.md): a run starts with a
+The analysis window (docs/results.md, "The analysis window"): a run starts with a
 transient that is not the random response.  The pseudo-excitation lanes and
 the MCM samples start at rest while the track irregularities fade in over
 ``irregularity.fade_in`` (A21); the cars then need about one decay time of

@@ -34,6 +34,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
 from . import structure_coupling as coupling, vehicle
 from .channels import VehicleChannels
@@ -337,8 +338,6 @@ def _row_groups(*mats):
     """Groups of rows that the square matrices couple (connected components of
     their joint pattern, e.g. the contacts of one car), with each matrix's
     block: a product with them is one small dense product per group."""
-    from scipy.sparse.csgraph import connected_components
-
     pattern = sp.csr_matrix(sum(np.abs(a) for a in mats) != 0)
     k, label = connected_components(pattern, directed=False)
     out = []

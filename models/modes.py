@@ -7,7 +7,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
-from . import beam, vehicle
+from . import beam, seismic, vehicle
 
 
 def structure_modes(structure, n: int = 60):
@@ -94,8 +94,6 @@ def seismic_resonances(system, component: int, floor: float = 0.01,
     structure's C is not proportional (track dampers), its diagonal is the
     usual estimate of the half-power width 2 zeta f.  ``cars = False``: the
     structure's modes only."""
-    from . import seismic
-
     p = system.p
     s = p["seismic"]
     w, zeta, gamma = _structure_modal_data(system)

@@ -7,6 +7,7 @@ import time as _time
 import numpy as np
 
 from .coupled_solver import CoupledSolver
+from .excitation import LaneSet
 from .recorder import Recorder, RunResult
 
 
@@ -16,7 +17,7 @@ class Monolithic(CoupledSolver):
     def __init__(self, system, dt: float | None = None):
         super().__init__(system, system.train.port, system.train.car_types, dt)
 
-    def run_lanes(self, lanes: dict, gravity, out_every: int = 1, progress=None,
+    def run_lanes(self, lanes: LaneSet, gravity, out_every: int = 1, progress=None,
                   extremes: bool = True, t_from: float = 0.0) -> RunResult:
         """The engine interface: ``lanes`` a models.excitation.LaneSet,
         ``gravity`` (lanes,) 0/1; ``extremes``: track max/min over every step

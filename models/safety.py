@@ -1,5 +1,6 @@
 """Running safety from PEM: the probability that a limit is exceeded at least
-once during the crossing (DESIGN.md 8; limits: ``[safety]``, A23).
+once during the crossing (docs/results.md, ``/safety``; limits: ``[safety]``,
+A23).
 
 Criteria, for each reported car (models.channels: the 2nd wheelset's left
 wheel, the carbody):

@@ -13,6 +13,7 @@ from pathlib import Path
 from . import ground
 from .channels import StructureChannels, VehicleChannels, bridge_points, point_matrix
 from .moving_contacts import Axles, Contacts
+from .reduced import ReducedStructure
 from .excitation import Zero
 from .track_bridge import build_structure
 from .train import build_train, car_sequence
@@ -37,8 +38,6 @@ class StructureSystem:
         self.points = bridge_points(self.full, p)
         self.full.observation = point_matrix(self.points, self.full.n_dof)
         if p["solver"]["structure"] == "modal":
-            from .reduced import ReducedStructure
-
             s = p["solver"]
             self.structure = ReducedStructure(self.full, self.full.observation,
                                               axles.n_contacts, s["modal_cutoff"],

@@ -20,6 +20,7 @@ import scipy.sparse.linalg as spla
 
 from . import beam
 from .assembly import Assembler
+from .moving_contacts import ContactOps
 
 
 @dataclass
@@ -111,8 +112,6 @@ class Structure:
 
     def contact_ops(self, x_axles: np.ndarray):
         """Interpolation operators to the rail at every contact (2a + side)."""
-        from .moving_contacts import ContactOps
-
         n = 2 * len(x_axles)
         mats = {k: [] for k in ("z", "z1", "z2", "y", "y1", "y2")}
         dofs = []

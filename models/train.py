@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import vehicle
+from . import variants, vehicle  # variants: the cars' sprung parts (car_port)
 from .moving_contacts import Axles
 from .parameters import G
 
@@ -94,8 +94,6 @@ def car_sequence(p: dict) -> list:
 
 
 def build_train(p: dict) -> Train:
-    from . import variants  # vehicle variants share this layout code
-
     types = car_sequence(p)
     params = [p[t] for t in types]
     speed = p["train"]["speed_kmh"] / 3.6

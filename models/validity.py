@@ -1,6 +1,6 @@
-"""Where a run's own answer says the model does not hold (DESIGN.md 8), in
-words a user understands; stored as the root attributes ``valid`` and
-``validity`` and shown by the summary and the report.
+"""Where a run's own answer says the model does not hold, in words a user
+understands; stored as the root attributes ``valid`` and ``validity``
+(docs/results.md) and shown by the summary and the report.
 
 * **Wheel unloading.** The linear model keeps every wheel on the rail.  A
   wheel-load decrement (P0 - P) / P0 reaching 1 means the vertical wheel
@@ -28,6 +28,9 @@ words a user understands; stored as the root attributes ``valid`` and
 from __future__ import annotations
 
 import numpy as np
+
+from .excitation.grids import common_time_grid, structure_resonances
+from .parameters import GROUND_SOURCES
 
 STEPS_PER_PERIOD = 10
 
@@ -63,9 +66,6 @@ def resolution(p: dict, engine: str) -> list:
 def seismic_grid(p: dict) -> list:
     """A linear ground-motion grid coarser than a structure mode's
     half-power bandwidth (the paper's combined form: its common grid)."""
-    from .excitation.grids import common_time_grid, structure_resonances
-    from .parameters import GROUND_SOURCES
-
     pem, sm = p["pem"], p["seismic"]
     if (not sm["enabled"] or not set(pem["sources"]) & set(GROUND_SOURCES)
             or (pem["combine"] != "paper" and pem["seismic_grid"] != "linear")):
