@@ -17,7 +17,7 @@ run: $(STAMP)
 	$(BIN)/railquake report results/quick.h5 --out results/quick_report
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/lint-imports --no-cache && $(BIN)/python -m pytest
 
 fmus: $(STAMP)
 	$(BIN)/railquake build-fmus --out build/fmus

@@ -51,7 +51,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import railquake.master  # noqa: E402,F401  (one BLAS thread)
-from railquake.master.run import Batch, execute, lanes_of  # noqa: E402
+from railquake.master.batch import Batch, lanes_of  # noqa: E402
+from railquake.master.run import execute  # noqa: E402
 from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
 from railquake.models import excitation as ex  # noqa: E402
 from railquake.models.monolithic import Monolithic  # noqa: E402

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import railquake.master  # noqa: E402,F401  (BLAS threads)
 from railquake.master.cosim import CosimEngine  # noqa: E402
-from railquake.master.run import Batch, lanes_of  # noqa: E402
+from railquake.master.batch import Batch, lanes_of  # noqa: E402
 from railquake.master.scenario import load  # noqa: E402
 from railquake.models import excitation as ex  # noqa: E402
 from railquake.models.monolithic import Monolithic  # noqa: E402

@@ -1,13 +1,14 @@
 """Command line: ``railquake`` (also ``python -m railquake.master``).
 
-Exit codes: 0 success, 1 a run failed (divergence, interrupted), 2 bad input
-(scenario key, unit, range, file).
+Exit codes: 0 success, 1 a run failed (divergence, a unit's error), 2 bad
+input (scenario key, unit, range, file, option), 130 interrupted (Ctrl-C).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from .scenario import ScenarioError, load
 
@@ -87,16 +88,6 @@ def _dask_option(parser) -> None:
                              "(tcp://host:8786; docs/distributed.md)")
 
 
-def _is_dir(path) -> bool:
-    from pathlib import Path
-
-    return Path(path).is_dir()
-
-
-_STUDY_COMMANDS = {"sweep": ("sweep", "sweep_command"),
-                   "compare": ("compare", "compare_command")}
-
-
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -106,47 +97,63 @@ def main(argv=None) -> int:
         return 2
 
 
+# A command's module is imported when that command runs (the imports in the
+# functions below): report, compare and the study report load matplotlib,
+# run, sweep, ssd and build-fmus fmpy, h5py and scipy, so `railquake check`
+# and --help stay quick (about 1 s against 4.7 s with every command's module
+# at the top, measured on the shared 2-core machine).
 def _dispatch(args) -> int:
-    if args.command == "report" and _is_dir(args.results):  # a sweep folder (issue 9)
-        from .study_report import study_report_command
+    cmd = args.command
+    if cmd == "report" and Path(args.results).is_dir():  # a sweep folder
+        from .study_report import study_report_command  # matplotlib: see above
 
         return study_report_command(args)
-    if args.command == "check":
-        load(args.scenario)
-        print(f"{args.scenario}: ok")
-        return 0
-    if args.command == "modes":
-        return _modes(args)
-    if args.command == "run":
-        from .run import run_command
-        from .user_vehicle import require_cosim
-
-        require_cosim(load(args.scenario).params, args.engine)  # issue 9
-
-        return run_command(args)
-    if args.command == "report":
-        from .report import report_command
+    if cmd == "report":
+        from .report import report_command  # matplotlib
 
         return report_command(args)
-    if args.command == "build-fmus":
-        from .build_fmus import build_command
+    if cmd == "compare":
+        from .compare import compare_command  # matplotlib
+
+        return compare_command(args)
+    if cmd == "run":
+        from .run import run_command  # fmpy, h5py, scipy
+
+        return run_command(args)
+    if cmd == "sweep":
+        from .sweep import sweep_command  # fmpy, h5py, scipy
+
+        return sweep_command(args)
+    if cmd == "build-fmus":
+        from .build_fmus import build_command  # fmpy, pythonfmu
 
         return build_command(args)
-    if args.command == "ssd":
-        from .ssp import ssd_command
+    if cmd == "ssd":
+        from .ssp import ssd_command  # fmpy
 
         return ssd_command(args)
-    if args.command in _STUDY_COMMANDS:
-        import importlib
+    if cmd == "modes":
+        return _modes(args)
+    if cmd == "check":
+        return _check(args)
+    raise AssertionError(cmd)
 
-        mod, fn = _STUDY_COMMANDS[args.command]
-        return getattr(importlib.import_module(f".{mod}", __package__), fn)(args)
-    raise AssertionError(args.command)
+
+def _check(args) -> int:
+    sc = load(args.scenario)
+    if sc.params["cosim"]["vehicle_fmu"]:
+        # its check against the vehicle interface needs fmpy and the cars' models
+        from .user_vehicle import attached
+
+        attached(sc)
+    print(f"{args.scenario}: ok")
+    return 0
 
 
 def _modes(args) -> int:
-    from railquake.models.modes import all_frequencies
-    from railquake.models.system import System
+    # the FE model and its eigensolvers, as the commands above
+    from railquake.models.modes import all_frequencies  # scipy.sparse.linalg
+    from railquake.models.system import System  # the whole model
 
     sc = load(args.scenario)
     p = {k: dict(v) for k, v in sc.params.items()}
@@ -162,3 +169,4 @@ def _modes(args) -> int:
     for car, f in freqs["vehicles"].items():
         print(f"{car}: " + ", ".join(f"{k[:-3]} {v:.2f} Hz" for k, v in f.items()))
     return 0
+

@@ -120,8 +120,8 @@ class CosimEngine:
         the FMU boundary."""
         n = len(gravity)
         if self.user_vehicle and n > 1:  # one-lane units: lane by lane
-            return user_vehicle.lane_by_lane(self, lanes.table(), gravity, out_every,
-                                             progress, extremes)
+            return self._lane_by_lane(lanes.table(), gravity, out_every, progress, extremes,
+                                      t_from)
         if n > self.lanes:
             raise ValueError(f"{n} lanes in a batch; the FMUs were built for {self.lanes}")
         table = {k: np.concatenate([v, np.zeros(self.lanes - n, dtype=v.dtype)])
@@ -129,6 +129,22 @@ class CosimEngine:
         grav = np.concatenate([np.asarray(gravity, float), np.zeros(self.lanes - n)])
         with CosimRun(self, table, grav) as run:
             return run.loop(n, out_every, progress, extremes, t_from)
+
+    def _lane_by_lane(self, table: dict, gravity, out_every: int, progress, extremes: bool,
+                      t_from: float):
+        """Every lane of a batch as its own one-lane co-simulation, the results
+        stacked (a user's vehicle FMU has one lane: master.user_vehicle)."""
+        parts = []
+        for lane in range(len(gravity)):
+            one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
+            with CosimRun(self, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
+                parts.append(run.loop(1, out_every, progress, extremes, t_from))
+        res = parts[0]
+        res.values = np.concatenate([r.values for r in parts], axis=2)
+        res.max = np.concatenate([r.max for r in parts], axis=1)
+        res.min = np.concatenate([r.min for r in parts], axis=1)
+        res.wall = sum(r.wall for r in parts)
+        return res
 
 
 class CosimRun:
@@ -187,20 +203,10 @@ class CosimRun:
             unit.close()
 
     def _initialize(self) -> None:
-        veh, st, exc = self.u["vehicle"], self.u["structure"], self.u["excitation"]
-        veh.do("enterInitializationMode")
-        _handover(veh, st)
-        st.do("enterInitializationMode")
-        _handover(st, exc)
-        exc.do("enterInitializationMode")
-        exc.do("exitInitializationMode")
-        _transfer(self.l_exc)
-        _transfer(self.l_ground)  # None: a user's vehicle FMU may take no ground input
-        static_iteration(self.l_q, self.l_f)
-        st.do("exitInitializationMode")
-        self.l_q.transfer()
-        veh.do("exitInitializationMode")
-        self.l_f.transfer()
+        """The initialization sequence (module functions below), whole."""
+        enter_initialization(self.u)
+        static_state(self.u, (self.l_exc, self.l_ground), self.l_q, self.l_f)
+        exit_initialization(self.u, self.l_q, self.l_f)
 
     def _channel_blocks(self) -> None:
         """One block of channel outputs per unit, and where each canonical
@@ -291,6 +297,53 @@ class CosimRun:
             "or use cosim.ordering = \"gauss-seidel\"")
 
 
+# ------------------------------------------------------------------ initialization
+# The one initialization sequence of the three units, after each has its
+# set-up values (fmus.protocol.setup_values).  Our master runs it whole
+# (CosimRun); the SSP writer (master.ssp.handover_values) runs its first part
+# to learn what is handed over, the system FMU's build
+# (master.system_fmu.static_motion) its first two to learn the static state.
+#
+# 1. enter_initialization: the vehicle enters initialization mode and hands
+#    its calculated parameters (axle data, suspension Jacobians) to the
+#    structure, which enters and hands its own (axle positions) to the
+#    excitation, which enters;
+# 2. static_state: the excitation exits, its outputs at t = 0 go to the
+#    structure and the vehicle, and the static state of vehicle and
+#    structure is iterated (static_iteration);
+# 3. exit_initialization: the structure exits, the vehicle receives its
+#    motion and exits, the structure receives the vehicle's forces.
+def enter_initialization(u: dict) -> tuple[dict, dict]:
+    """Step 1 on the units ``u`` (kind -> FmuUnit): what was handed over,
+    (vehicle -> structure, structure -> excitation) parameters."""
+    veh, st, exc = u["vehicle"], u["structure"], u["excitation"]
+    veh.do("enterInitializationMode")
+    to_structure = _handover(veh, st)
+    st.do("enterInitializationMode")
+    to_excitation = _handover(st, exc)
+    exc.do("enterInitializationMode")
+    return to_structure, to_excitation
+
+
+def static_state(u: dict, excitation_links, motion: Link, forces: Link) -> None:
+    """Step 2: ``excitation_links`` (excitation -> structure, -> vehicle; a
+    None link has nothing to pass: no excitation, or a user's vehicle FMU
+    without ground input), then the static iteration."""
+    u["excitation"].do("exitInitializationMode")
+    for lk in excitation_links:
+        _transfer(lk)
+    static_iteration(motion, forces)
+
+
+def exit_initialization(u: dict, motion: Link, forces: Link) -> None:
+    """Step 3: out of initialization mode, each unit with its partner's
+    latest outputs."""
+    u["structure"].do("exitInitializationMode")
+    motion.transfer()
+    u["vehicle"].do("exitInitializationMode")
+    forces.transfer()
+
+
 def static_iteration(motion: Link, forces: Link) -> None:
     """The coupled static state of vehicle and structure in initialization
     mode: their static outputs (wheelset motion, suspension forces)
@@ -301,13 +354,16 @@ def static_iteration(motion: Link, forces: Link) -> None:
         forces.transfer()
 
 
-def _handover(src: FmuUnit, dst: FmuUnit) -> None:
+def _handover(src: FmuUnit, dst: FmuUnit) -> dict:
     """Calculated parameters of src -> parameters of the same name of dst
-    (fmus.protocol.handed_over)."""
+    (fmus.protocol.handed_over); what was set."""
     names = protocol.handed_over(src.names("calculatedParameter", "Real"),
                                  dst.names("parameter", "Real"))
-    if names:
-        dst.set_values(dict(zip(names, src.get_real(names))))
+    values = dict(zip(names, (float(x) for x in src.get_real(names)))) if names else {}
+    if values:
+        dst.set_values(values)
+    return values
 
 
-__all__ = ["CosimEngine", "CosimRun", "CosimDivergence", "UnitError"]
+__all__ = ["CosimEngine", "CosimRun", "CosimDivergence", "UnitError", "enter_initialization",
+           "static_state", "exit_initialization"]

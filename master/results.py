@@ -10,9 +10,11 @@ engine is refused by ``--resume``.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
-import re
 import os
+import re
+import shutil
 from pathlib import Path
 
 import h5py
@@ -86,8 +88,6 @@ class OutputLock:
         self.fd = None
 
     def __enter__(self):
-        import fcntl
-
         try:
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as e:
@@ -131,8 +131,6 @@ def resume_source(out: Path, key: str) -> Path | None:
         raise ResumeError(f"{src} is from a different scenario, method or engine; rerun "
                           "without --resume to overwrite it")
     if src == out:
-        import shutil
-
         shutil.copyfile(out, part)
     return part
 
@@ -211,7 +209,7 @@ class ResultsFile:
         return [i for i in range(len(self.plan.batches)) if not done[i]]
 
     def write(self, index: int, out: dict) -> None:
-        """Store one finished batch (see run._process) and flag it done."""
+        """Store one finished batch (master.batch.run_batch) and flag it done."""
         raw = self.f["raw"]
         if "mean" in out:
             raw["mean"][:] = out["mean"]

@@ -1,48 +1,40 @@
-"""``railquake run``: plan the batches of a method, run them in a process pool
-on an engine (co-simulation of the FMUs, or the monolithic reference),
-stream every finished batch to the results file, then aggregate.
+"""``railquake run``: plan the batches of a method, run them on an engine
+(co-simulation of the FMUs, or the monolithic reference) through an executor
+(this process, a process pool or a Dask cluster: master.executors), stream
+every finished batch to the results file, then aggregate.
 
-A batch is a group of lanes advanced together by one engine call: the mean
-value (gravity only), pairs of PEM lanes (real and imaginary part of one
-pseudo-excitation) or MCM samples.
+A batch (master.batch) is a group of lanes advanced together by one engine
+call: the mean value (gravity only), pairs of PEM lanes (real and imaginary
+part of one pseudo-excitation) or MCM samples.
 """
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
-from multiprocessing import get_context
+from contextlib import closing, nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from railquake.fmus.build import build_all
 from railquake.models import excitation as ex
-from railquake.models import random_vibration as rv
 from railquake.models import safety
 from railquake.models.analysis import Window, analysis_window
 from railquake.models.outline import Outline, outline
-
 from railquake.models.parameters import ParameterError
+from railquake.models.system import System
 
+from . import executors, user_vehicle
+from .batch import Batch, BatchJob
+from .dask_pool import DaskCluster
+from .executors import Executor
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
-from .scenario import Scenario, load
-
-
-@dataclass
-class Batch:
-    kind: str  # "mean", "pem" or "mcm"
-    mean: bool  # carries the mean-value lane (first lane)
-    pem: list = field(default_factory=list)  # PemLane, in (re, im) pairs
-    pairs: tuple = (0, 0)  # range of pair indices
-    samples: tuple = (0, 0)  # range of sample indices
-
-    @property
-    def lanes(self) -> int:
-        return int(self.mean) + len(self.pem) + (self.samples[1] - self.samples[0])
+from .scenario import Scenario, load, to_toml
+from .summary import print_summary
 
 
 @dataclass
@@ -67,6 +59,12 @@ class Plan:
     @property
     def lanes(self) -> int:
         return sum(b.lanes for b in self.batches)
+
+    def jobs(self, todo: list, engine: str) -> list[BatchJob]:
+        """The batches ``todo`` (indices) as jobs for an executor."""
+        every = self.params["run"]["output_every"]
+        return [BatchJob(i, self.batches[i], engine, self.params, every, self.window.start,
+                         len(self.time), self.derived, tuple(self.basis)) for i in todo]
 
 
 def output_times(p: dict, duration: float, engine: str) -> np.ndarray:
@@ -154,114 +152,36 @@ def _even_chunks(n: int, width: int, cap: int, with_mean: bool) -> list:
     return [(a, min(n, a + size)) for a in range(0, n, size)]
 
 
-# ------------------------------------------------------------------ workers
-_ENGINE = None
-
-
-def make_engine(name: str, p: dict):
-    if name == "monolithic":
-        from railquake.models.monolithic import Monolithic
-        from railquake.models.system import System
-
-        return Monolithic(System(p))
-    from .cosim import CosimEngine
-
-    return CosimEngine(p)
-
-
-def _init_worker(engine: str, p: dict) -> None:
-    global _ENGINE
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    _ENGINE = make_engine(engine, p)
-
-
-def lanes_of(batch: Batch):
-    """The lanes (models.excitation.LaneSet) and gravity flags of a batch:
-    [mean lane][PEM lanes][samples]."""
-    n_mcm = batch.samples[1] - batch.samples[0]
-    lanes = ex.LaneSet(int(batch.mean), list(batch.pem), range(*batch.samples))
-    gravity = np.concatenate([np.ones(int(batch.mean)), np.zeros(len(batch.pem)),
-                              np.ones(n_mcm)])
-    return lanes, gravity
-
-
-def run_batch(engine, batch: Batch, p: dict, out_every: int, t_from: float = 0.0,
-              n_t: int | None = None, progress=None, derived=None, basis=()) -> dict:
-    """Run one batch on an engine and reduce it to what the file stores;
-    extremes from t_from (the analysis window) on; n_t: the number of
-    output instants the plan expects; derived: (n_d, n_channels) linear
-    combinations appended as channels (their extremes over the output
-    instants: pseudo responses are combined before they are squared);
-    basis: channels whose pseudo responses are kept (safety probabilities)."""
-    lanes, gravity = lanes_of(batch)
-    # extremes over every step only where they are stored: the mean-value
-    # run and the Monte Carlo samples (pseudo responses need none)
-    extremes = batch.mean or batch.samples[1] > batch.samples[0]
-    r = engine.run_lanes(lanes, gravity, out_every=out_every, extremes=extremes,
-                         t_from=t_from, progress=progress)
-    if n_t is not None and r.values.shape[1] != n_t:
-        raise RuntimeError(f"the engine returned {r.values.shape[1]} output instants, the "
-                           f"results file has {n_t} (duration, solver.dt, cosim.step and "
-                           "run.output_every disagree)")
-    if derived is not None and len(derived):
-        dv = np.tensordot(derived, r.values, axes=1)  # (n_d, n_t, lanes)
-        inside = dv[:, r.time >= t_from - 1e-9, :]
-        r.values = np.concatenate([r.values, dv])
-        r.max = np.concatenate([r.max, inside.max(axis=1)])
-        r.min = np.concatenate([r.min, inside.min(axis=1)])
-    out, col = {"wall": r.wall, "lanes": len(gravity)}, 0
-    if batch.mean:
-        out.update(mean=r.values[:, :, 0], mean_max=r.max[:, 0], mean_min=r.min[:, 0])
-        col = 1
-    if batch.pem:
-        v = r.values[:, :, col:col + len(batch.pem)]
-        out["pem"] = np.transpose(rv.variance_contributions(v[:, :, 0::2], v[:, :, 1::2]),
-                                  (0, 2, 1))
-        out["pairs"] = batch.pairs
-        if len(basis):  # the pseudo responses themselves (re, im of each pair)
-            out["basis"] = np.transpose(v[list(basis)], (0, 2, 1)).astype("f4")
-        col += len(batch.pem)
-    if batch.samples[1] > batch.samples[0]:
-        out["mcm"] = np.transpose(r.values[:, :, col:], (0, 2, 1)).astype("f4")
-        out["mcm_max"], out["mcm_min"] = r.max[:, col:], r.min[:, col:]
-        out["samples"] = batch.samples
-    return out
-
-
-def _work(index: int, batch: Batch, p: dict, out_every: int, t_from: float, n_t: int,
-          derived, basis):
-    return index, run_batch(_ENGINE, batch, p, out_every, t_from, n_t, derived=derived,
-                            basis=basis)
-
-
 # ------------------------------------------------------------------ driver
 def prepare_engine(engine: str, p: dict, log=None) -> None:
     """What the workers would otherwise each build side by side, once, before
     they start: the FMUs (cosim) and the modal reduction in the cache."""
     if engine == "cosim":
-        from railquake.fmus.build import build_all
-
-        from .scenario import to_toml
-
-        from .user_vehicle import unit_lanes
-
-        build_all(to_toml(p), unit_lanes(p), None, p["train"]["vehicle_model"], log)
+        build_all(to_toml(p), user_vehicle.unit_lanes(p), None, p["train"]["vehicle_model"],
+                  log)
     if p["solver"]["structure"] == "modal":
-        from railquake.models.system import System
-
         System(p, log)
 
 
+def executor_for(workers: int = 0, dask=None, batches: int = 1) -> Executor:
+    """Where the batches go: the Dask scheduler at ``dask``, else this
+    process (one worker) or a process pool (``workers``: 0 for all cores;
+    ``batches``: the most any run will map)."""
+    return DaskCluster(dask) if dask else executors.local(workers, batches)
+
+
 def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
-            resume: bool = False, progress: bool = True, dask=None) -> Path:
+            resume: bool = False, progress: bool = True, dask=None,
+            executor: Executor | None = None) -> Path:
     """Run a scenario into ``out``: everything is checked before anything is
     written; the run writes ``<out>.partial`` and replaces ``out`` with it
     only once it is complete (results.partial_path); a failure before the
-    first batch leaves no partial file.  ``dask``: a scheduler address; the
-    batches run there (master.dask_pool)."""
+    first batch leaves no partial file.  The batches go to ``executor``
+    (kept open: a sweep's), else to one made for this run from ``workers``
+    and ``dask`` (a scheduler address; --dask overrides [run] dask)."""
     out = Path(out)
     p = sc.params
-    dask = dask or p["run"]["dask"] or None  # --dask overrides [run] dask
+    dask = dask or p["run"]["dask"] or None
     plan = make_plan(p, method, outline(p), engine)
     check_out(out)
     with OutputLock(out):
@@ -271,12 +191,10 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
             todo = rf.pending()
-            if todo and dask:
-                from .dask_pool import run_dask
-
-                run_dask(rf, plan, todo, p, engine, dask, progress)
-            elif todo:
-                _run_pool(rf, plan, todo, p, engine, workers, progress)
+            if todo:
+                with (nullcontext(executor) if executor
+                      else executor_for(workers, dask, len(todo))) as runner:
+                    _run_jobs(rf, plan.jobs(todo, engine), runner, progress)
             rf.finalize()
         except BaseException:
             keep = rf.done_count() > 0
@@ -289,83 +207,26 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     return out
 
 
-def worker_count(requested: int, batches: int) -> int:
-    """Processes: the requested number (0: all cores), at most the cores and
-    the batches."""
-    cores = os.cpu_count() or 1
-    return max(1, min(requested or cores, cores, batches))
-
-
-def _run_pool(rf, plan, todo, p, engine, workers, progress) -> None:
-    from tqdm import tqdm
-
-    workers = worker_count(workers, len(todo))
-    every = p["run"]["output_every"]
-    lanes = sum(plan.batches[i].lanes for i in todo)
-    bar = tqdm(total=lanes, unit="lane", disable=not progress, dynamic_ncols=True,
-               desc=f"{len(todo)} batches")
+def _run_jobs(rf: ResultsFile, jobs: list[BatchJob], executor: Executor,
+              progress: bool) -> None:
+    """Every job through the executor, each result written as it comes."""
+    bar = tqdm(total=sum(j.batch.lanes for j in jobs), unit="lane", disable=not progress,
+               dynamic_ncols=True, desc=f"{len(jobs)} batches{executor.label}")
     try:
-        if workers == 1:
-            _run_here(rf, plan, todo, p, engine, every, bar)
-        else:
-            _run_workers(rf, plan, todo, p, engine, every, bar, workers)
+        with closing(executor.map(jobs)) as results:
+            for job, res in results:
+                rf.write(job.index, res)
+                bar.update(job.batch.lanes)
     finally:
         bar.close()
-
-
-def _run_here(rf, plan, todo, p, engine, every, bar) -> None:
-    """Batches in this process.  Ctrl-C only sets a flag, checked between
-    the engine's steps: a KeyboardInterrupt raised inside an FMU call would
-    reach the FMU as a failed step instead of stopping the run."""
-    stop = []
-
-    def on_sigint(*_):
-        stop.append(True)
-
-    def check(*_):
-        if stop:
-            raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        eng = make_engine(engine, p)
-        for i in todo:
-            check()
-            res = run_batch(eng, plan.batches[i], p, every, plan.window.start,
-                            len(plan.time), progress=check, derived=plan.derived,
-                            basis=plan.basis)
-            rf.write(i, res)
-            bar.update(plan.batches[i].lanes)
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
-def _run_workers(rf, plan, todo, p, engine, every, bar, workers) -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core per worker
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                               initializer=_init_worker, initargs=(engine, p))
-    try:
-        pending = {pool.submit(_work, i, plan.batches[i], p, every, plan.window.start,
-                               len(plan.time), plan.derived, plan.basis) for i in todo}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                i, res = fut.result()
-                rf.write(i, res)
-                bar.update(plan.batches[i].lanes)
-    except BaseException:
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
 
 
 def run_command(args) -> int:
     """``railquake run``: exit 0 done, 1 the run failed, 2 bad input, 130
     interrupted; every failure is one line on stderr."""
     sc = load(args.scenario)
+    user_vehicle.require_cosim(sc.params, args.engine)
+    sc = user_vehicle.attached(sc)
     out = Path(args.out or f"results/{sc.name}.h5")
     t0 = time.perf_counter()
     try:
@@ -389,8 +250,6 @@ def run_command(args) -> int:
             msg = f"{type(e).__name__}: {msg}"
         print(f"railquake: error: {msg}; {_kept(out)}", file=sys.stderr)
         return 1
-    from .summary import print_summary
-
     print_summary(out, time.perf_counter() - t0)
     return 0
 

@@ -45,15 +45,9 @@ def load(path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    return Scenario(path, text, _attach(resolve(data), path.parent))
-
-
-def _attach(params: dict, base_dir) -> dict:
-    """A user's vehicle FMU (cosim.vehicle_fmu) found relative to the scenario
-    and checked against the vehicle interface (master.user_vehicle)."""
-    from .user_vehicle import attach
-
-    return attach(params, base_dir)
+    # a user's vehicle FMU (cosim.vehicle_fmu) is found and checked by a step
+    # of its own, before a run or a check: master.user_vehicle.attached
+    return Scenario(path, text, resolve(data))
 
 
 def from_dict(overrides: dict) -> Scenario:

@@ -45,7 +45,14 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+from fmpy import read_model_description
+
 from railquake.fmus import protocol
+from railquake.fmus.build import build_all
+
+from .cosim import enter_initialization
+from .fmu_unit import FmuUnit
+from .scenario import Scenario, load, to_toml
 
 SSD_NAME = "SystemStructure.ssd"
 COMPONENTS = ("excitation", "structure", "vehicle")  # component name = unit kind
@@ -61,8 +68,6 @@ class Unit:
     """One FMU as the SSD sees it: its path and modelDescription."""
 
     def __init__(self, kind: str, path: Path):
-        from fmpy import read_model_description
-
         self.kind, self.path = kind, Path(path)
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
@@ -101,8 +106,6 @@ def connections(units: dict) -> list:
 
 def _scenario(scenario):
     """A master.scenario.Scenario from itself or a scenario file path."""
-    from .scenario import Scenario, load
-
     return scenario if isinstance(scenario, Scenario) else load(scenario)
 
 
@@ -115,27 +118,19 @@ def setup_values(sc) -> dict:
 def handover_values(units: dict, values: dict) -> tuple:
     """What our master hands over in initialization mode, read from the units:
     (vehicle -> structure parameters, structure -> excitation parameters,
-    the structure's duration).  Each unit is instantiated with fmpy, given
-    its set-up values, put into initialization mode and read."""
-    from .fmu_unit import FmuUnit
-
-    def published(kind, extra):
-        unit = FmuUnit(units[kind].path, f"ssp-{kind}")
-        try:
-            unit.set_values({**values[kind], **extra})
-            unit.do("enterInitializationMode")
-            names = units[kind].names("calculatedParameter")
-            return dict(zip(names, (float(x) for x in unit.get_real(names))))
-        finally:
+    the structure's duration).  The three units are instantiated with fmpy,
+    given their set-up values and taken through the first step of our
+    master's initialization sequence (master.cosim.enter_initialization)."""
+    u = {}
+    try:
+        for kind in COMPONENTS:
+            u[kind] = FmuUnit(units[kind].path, f"ssp-{kind}")
+            u[kind].set_values(values[kind])
+        veh, st = enter_initialization(u)
+        return veh, st, float(u["structure"].get_real(["duration"])[0])
+    finally:
+        for unit in u.values():
             unit.close()
-
-    def to(dst, calc):
-        names = protocol.handed_over(calc, units[dst].names("parameter"))
-        return {n: calc[n] for n in names}
-
-    veh = to("structure", published("vehicle", {}))
-    st_calc = published("structure", veh)
-    return veh, to("excitation", st_calc), st_calc["duration"]
 
 
 # ---------------------------------------------------------------------- XML
@@ -255,10 +250,6 @@ def write_ssp(scenario, out_path) -> Path:
 
 def _write(sc, out: Path):
     """write_ssp, also returning a summary {connections, parameters, stop, step}."""
-    from railquake.fmus.build import build_all
-
-    from .scenario import to_toml
-
     p = sc.params
     # the resolved scenario: the same units (and cache key) as build-fmus and run
     paths = build_all(to_toml(p), 1, None, p["train"]["vehicle_model"])

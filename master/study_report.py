@@ -26,12 +26,15 @@ from __future__ import annotations
 import csv
 import json
 import sys
+import tomllib
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from railquake.models.parameters import DEFAULTS, ParameterError
+from railquake.models.modes import all_frequencies
+from railquake.models.parameters import DEFAULTS, ParameterError, resolve
+from railquake.models.system import System
 
 from .report import ReportError, _figure, _label, _log_axis, _plot, _save, _table, \
     _tex, _ylabel, check
@@ -44,10 +47,6 @@ DVF_STYLE = [dict(ls="none", marker=m, ms=5) for m in ("o", "s", "^")]
 NATURAL = dict(color="0.55", lw=0.8, ls=":")
 # sections whose values do not change the natural frequencies of the models
 NO_MODES = ("irregularity", "seismic", "pem", "mcm", "run", "cosim", "solver")
-
-
-def is_study(path) -> bool:
-    return Path(path).is_dir()
 
 
 # ------------------------------------------------------------------ data
@@ -140,12 +139,6 @@ def x_label(key: str) -> str:
 def natural_frequencies(scenario_text: str, values: dict, cache: dict) -> dict:
     """models.modes.all_frequencies (as ``railquake modes``) of the case's FE
     model, computed once per distinct model (a speed sweep needs one)."""
-    import tomllib
-
-    from railquake.models.modes import all_frequencies
-    from railquake.models.parameters import resolve
-    from railquake.models.system import System
-
     data = tomllib.loads(scenario_text) if scenario_text.strip() else {}
     for k, v in values.items():
         sec, _, name = k.partition(".")

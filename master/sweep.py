@@ -27,10 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
+from tqdm import tqdm
 
+from railquake.models.outline import outline
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
-from .scenario import Scenario, _attach, load, to_toml
+from . import user_vehicle
+from .results import ResumeError, partial_path, run_key
+from .run import execute, executor_for, make_plan
+from .scenario import Scenario, load, to_toml
 
 MANIFEST = "sweep.json"
 MANIFEST_VERSION = 1
@@ -125,7 +130,7 @@ def plan_cases(base: Scenario, sets: list[tuple[str, list]]) -> list[Case]:
             sec, _, name = k.partition(".")
             d.setdefault(sec, {})[name] = v
         try:
-            params = _attach(resolve(d), base.path.parent if base.path else None)
+            params = user_vehicle.attach(resolve(d), base.path.parent if base.path else None)
         except ParameterError as e:
             raise ParameterError(f"{e} (sweep case {case_label(values)})") from None
         # the stored values are the resolved ones (150 -> 150.0 for a float key),
@@ -203,8 +208,6 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
     """'missing', 'complete', 'partial' (same run, unfinished: the case file
     or, as a run leaves it, its ``.partial`` file next to it) or 'other' (a
     file of a different run)."""
-    from .results import partial_path, run_key
-
     for f_path in (path, partial_path(path)):
         if not f_path.exists():
             continue
@@ -223,17 +226,11 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
 def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
               engine: str = "cosim", workers: int = 0, resume: bool = False,
               progress: bool = True, log=print, dask=None) -> list[Case]:
-    from tqdm import tqdm
-
-    from railquake.models.outline import outline
-
-    from .run import execute, make_plan
-
-    from .user_vehicle import require_cosim
-
+    """Every case of the study into ``out``, through one executor for all
+    of them (its workers, or its Dask connection, kept from case to case)."""
     cases = plan_cases(base, sets)
     for c in cases:
-        require_cosim(c.scenario.params, engine)
+        user_vehicle.require_cosim(c.scenario.params, engine)
     out.mkdir(parents=True, exist_ok=True)
     write_manifest(out, base, sets, cases, method, engine)
     states = [case_state(out / c.file, c.scenario, method, engine) if resume else "missing"
@@ -243,19 +240,22 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
         if bad:
             raise ParameterError(f"{out / bad[0]} is from a different scenario, method or "
                                  "engine; rerun without --resume to overwrite it")
-    lanes = [make_plan(c.scenario.params, method, outline(c.scenario.params)).lanes
-             for c in cases]
+    plans = [make_plan(c.scenario.params, method, outline(c.scenario.params)) for c in cases]
+    lanes = [plan.lanes for plan in plans]
     todo = [i for i, s in enumerate(states) if s != "complete"]
     bar = tqdm(total=sum(lanes), unit="lane", disable=not progress, dynamic_ncols=True,
                desc=f"sweep: {len(cases)} cases")
     bar.update(sum(lanes[i] for i in range(len(cases)) if i not in todo))
+    batches = max((len(plans[i].batches) for i in todo), default=1)
     try:
-        for i in todo:
-            c = cases[i]
-            bar.set_postfix_str(case_label(c.values))
-            execute(c.scenario, method, engine, out / c.file, workers,
-                    resume=states[i] == "partial", progress=False, dask=dask)
-            bar.update(lanes[i])
+        with executor_for(workers, dask or base.params["run"]["dask"] or None,
+                          batches) as executor:
+            for i in todo:
+                c = cases[i]
+                bar.set_postfix_str(case_label(c.values))
+                execute(c.scenario, method, engine, out / c.file, workers,
+                        resume=states[i] == "partial", progress=False, executor=executor)
+                bar.update(lanes[i])
     finally:
         bar.close()
     if log:
@@ -265,8 +265,6 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
 
 
 def sweep_command(args) -> int:
-    from .results import ResumeError
-
     base = load(args.scenario)
     sets = [parse_set(s) for s in args.set or []]
     out = Path(args.out or f"results/{base.name}_sweep")

@@ -61,12 +61,22 @@ import uuid
 import zipfile
 from pathlib import Path
 
+from attrs import evolve  # fmpy's model description classes are attrs classes
+from fmpy.container_fmu.cli import create_container_fmu
+from fmpy.container_fmu.config import Component, Configuration, Connection
+from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
+                                    ModelVariable, Unknown)
+
 from railquake.fmus import interface as nm
 from railquake.fmus import protocol
+from railquake.fmus.build import build_all
 from railquake.models.excitation import LANE_KEYS, lane_table
+from railquake.models.parameters import ParameterError
 
 from . import ssp
-from .scenario import to_toml
+from .cosim import enter_initialization, link, static_state
+from .fmu_unit import FmuUnit
+from .scenario import load, to_toml
 
 FMU_DIR = None  # the FMU cache of fmus.build
 # components in the order the container enters and exits initialization
@@ -98,8 +108,6 @@ def build_system_fmu(scenario, lanes: int = 1, out_dir="build/fmus", fmu_dir=FMU
     """Write ``out_dir/<scenario>_system.fmu`` for ``lanes`` lanes and return
     its path.  ``scenario``: a master.scenario.Scenario or a file path; the
     three units are built (or reused) under ``fmu_dir``."""
-    from railquake.fmus.build import build_all
-
     sc = ssp._scenario(scenario)
     if int(lanes) < 1:
         raise ValueError(f"lanes must be at least 1 (got {lanes})")
@@ -133,21 +141,18 @@ def start_values(sc, units: dict, lanes: int):
 def static_motion(units: dict, values: dict) -> dict:
     """The wheelset motion (structure outputs -> vehicle inputs) at the end
     of our master's static iteration of vehicle and structure in
-    initialization mode (master.cosim: INIT_ITERATIONS exchanges), for the
-    units with ``values``: the start values of the vehicle's inputs, so that
-    the vehicle's first forces are those of the static state."""
-    from .cosim import link, static_iteration
-    from .fmu_unit import FmuUnit
-
+    initialization mode, for the units with ``values``: the start values of
+    the vehicle's inputs, so that the vehicle's first forces are those of
+    the static state.  The first two steps of master.cosim's initialization
+    sequence, then the structure's motion once more."""
     u = {k: FmuUnit(units[k].path, f"system-{k}") for k in COMPONENTS}
     try:
         for k in COMPONENTS:
             u[k].set_values(values[k])
-            u[k].do("enterInitializationMode")
-        to_st, to_veh = link(u["excitation"], u["structure"]), link(u["structure"], u["vehicle"])
-        forces = link(u["vehicle"], u["structure"])
-        to_st.transfer()
-        static_iteration(to_veh, forces)
+        to_veh, forces = link(u["structure"], u["vehicle"]), link(u["vehicle"], u["structure"])
+        enter_initialization(u)
+        static_state(u, (link(u["excitation"], u["structure"]),
+                         link(u["excitation"], u["vehicle"])), to_veh, forces)
         to_veh.transfer()
         return dict(zip(to_veh.names, (float(x) for x in to_veh.get.val)))
     finally:
@@ -181,9 +186,6 @@ def report_channels(units: dict, conns: list) -> list:
 
 def _write(name: str, units: dict, values: dict, lanes: int, duration: float,
            step: float, out: Path) -> None:
-    from fmpy.container_fmu.cli import create_container_fmu
-    from fmpy.container_fmu.config import Component, Configuration
-
     comps = {k: Component(name=k, filename=units[k].path, modelDescription=units[k].md)
              for k in COMPONENTS}
     conns = ssp.connections(units)
@@ -208,9 +210,6 @@ def _variables(units, values, comps, conns, lanes):
     variable: [(component, unit variable)]}, the outputs, the calculated
     parameters).  Declared first, in value reference order; then the
     start-only variables (set-up and hand-over values a host does not see)."""
-    from attrs import evolve
-    from fmpy.model_description import ModelVariable
-
     # value reference 0 is the time (the binary's convention), in no mapping;
     # canHandleMultipleSetPerTimeInstant is Model Exchange only
     declared = [ModelVariable(name="time", type="Real", causality="independent",
@@ -242,8 +241,6 @@ def _variables(units, values, comps, conns, lanes):
 
 def _connections(units, comps, conns) -> list:
     """fmpy Connections in CONNECTION_SEQUENCE, one per unit pair and type."""
-    from attrs import evolve
-    from fmpy.container_fmu.config import Connection
 
     by_pair = {}
     for s, n, d in conns:
@@ -260,9 +257,6 @@ def _connections(units, comps, conns) -> list:
 
 def _model_description(name, units, values, lanes, duration, step, declared, outputs,
                        calc):
-    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
-                                        Unknown)
-
     # the token (guid) changes with anything built in: a host's cache of an
     # older build is never taken for this one
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"railquake:{name}:" + _digest(
@@ -324,14 +318,12 @@ def _repack(built: Path, out: Path) -> None:
 
 def system_command(args) -> int:
     """``railquake build-fmus --system``: the three units into the cache
-    (build/fmus), the system FMU into ``--out``."""
-    from .cli import InputError
-    from .scenario import load
-
+    (build/fmus), the system FMU into ``--out``; a bad option is one line
+    naming it (exit code 2)."""
     if not args.scenario:
-        raise InputError("build-fmus --system needs --scenario (the scenario it couples)")
+        raise ParameterError("build-fmus --system needs --scenario (the scenario it couples)")
     if args.lanes < 1:
-        raise InputError(f"--lanes must be at least 1 (got {args.lanes})")
+        raise ParameterError(f"--lanes must be at least 1 (got {args.lanes})")
     sc = load(args.scenario)
     path = build_system_fmu(sc, args.lanes, args.out, log=print)
     print(f"system     {path} ({args.lanes} lane{'s' if args.lanes > 1 else ''}, "

@@ -1,17 +1,20 @@
 """A user's vehicle FMU (``[cosim] vehicle_fmu = "path/to/Vehicle.fmu"``) in
 place of the built-in vehicle unit.
 
-* ``attach`` (at scenario load): the path, relative to the scenario file, made
-  absolute, and the FMU's modelDescription checked against the vehicle
-  interface (fmus.vehicle_contract: names, types, causality, variability,
-  units, the number of axles against the train) before anything runs; the
-  first mismatch is one line naming ``cosim.vehicle_fmu`` (exit code 2).
+* ``attached`` (the step between loading a scenario and running or checking
+  it: ``railquake run``, ``sweep``, ``check``): the path, relative to the
+  scenario file, made absolute, and the FMU's modelDescription checked
+  against the vehicle interface (fmus.vehicle_contract: names, types,
+  causality, variability, units, the number of axles against the train)
+  before anything runs; the first mismatch is one line naming
+  ``cosim.vehicle_fmu`` (exit code 2).  Loading a scenario
+  (master.scenario.load) opens no FMU.
 * The lane rule: a user's FMU has one lane (plain variable names), so with
   it the co-simulation engine builds its own structure and excitation units
   with one lane too, and runs every lane of a batch as a co-simulation of its
-  own (``lane_by_lane``); ``run.lanes`` still sets how many lanes a batch (a
-  process pool task) has.  Results are those of a multi-lane run: the lanes
-  are independent.
+  own (master.cosim.CosimEngine); ``run.lanes`` still sets how many lanes a
+  batch (a process pool task) has.  Results are those of a multi-lane run:
+  the lanes are independent.
 
 The FMU is native code (here: Python) running with the user's permissions:
 the check is of its interface, it does not make the FMU safe
@@ -20,13 +23,21 @@ from a results file.
 """
 from __future__ import annotations
 
+import copy
 import re
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
+from fmpy import read_model_description
 
+from railquake.fmus.vehicle_contract import required
+from railquake.models.channels import structure_side_channels
+from railquake.models.outline import outline
 from railquake.models.parameters import ParameterError
+from railquake.models.train import build_train
+
+from .scenario import Scenario
 
 KEY = "cosim.vehicle_fmu"
 
@@ -50,17 +61,25 @@ def require_cosim(p: dict, engine: str) -> None:
 
 
 def attach(p: dict, base_dir=None) -> dict:
-    """Make ``cosim.vehicle_fmu`` absolute (relative to ``base_dir``, the
-    scenario's folder) and check the FMU; p is changed in place and returned."""
+    """Parameters with ``cosim.vehicle_fmu`` made absolute (relative to
+    ``base_dir``, the scenario's folder) and the FMU checked; a new mapping
+    (p is not changed), p itself without a user's FMU."""
     path = fmu_path(p)
     if path is None:
         return p
     if not path.is_absolute() and base_dir is not None:
         path = Path(base_dir) / path
     path = path.resolve()
-    p["cosim"]["vehicle_fmu"] = str(path)
     check(path, p)
-    return p
+    out = copy.deepcopy(p)
+    out["cosim"]["vehicle_fmu"] = str(path)
+    return out
+
+
+def attached(sc: Scenario) -> Scenario:
+    """The scenario with its user's vehicle FMU found relative to the
+    scenario file and checked (``attach``); sc is not changed."""
+    return replace(sc, params=attach(sc.params, sc.path.parent if sc.path else None))
 
 
 def _fail(path: Path, msg: str):
@@ -70,10 +89,6 @@ def _fail(path: Path, msg: str):
 def check(path: Path, p: dict) -> None:
     """The first mismatch between the FMU and the vehicle interface for the
     scenario p, as a ParameterError naming the key."""
-    from fmpy import read_model_description
-
-    from railquake.fmus.vehicle_contract import required
-
     if not path.is_file():
         _fail(path, f"no such file ({path})")
     try:
@@ -133,30 +148,7 @@ def _unit(v) -> str | None:
 def train_interface(p: dict) -> tuple[int, list]:
     """(number of axles, [(channel, unit)] the vehicle computes) of the
     scenario's train: the report channels that the structure side does not."""
-    from railquake.models.channels import structure_side_channels
-    from railquake.models.outline import outline
-    from railquake.models.train import build_train
-
     train = build_train(p)
     structure = {c.name for c in structure_side_channels(p, train)}
     return train.n_axles, [(c.name, c.unit) for c in outline(p, train).channels
                            if c.name not in structure]
-
-
-# ------------------------------------------------------------------ running
-def lane_by_lane(engine, table: dict, gravity, out_every: int, progress, extremes: bool):
-    """Run every lane of a batch as its own one-lane co-simulation and stack
-    the results (the lane rule of this module)."""
-    from .cosim import CosimRun
-
-    parts = []
-    for lane in range(len(gravity)):
-        one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
-        with CosimRun(engine, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
-            parts.append(run.loop(1, out_every, progress, extremes))
-    res = parts[0]
-    res.values = np.concatenate([r.values for r in parts], axis=2)
-    res.max = np.concatenate([r.max for r in parts], axis=1)
-    res.min = np.concatenate([r.min for r in parts], axis=1)
-    res.wall = sum(r.wall for r in parts)
-    return res

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from railquake.master.cosim import CosimDivergence, CosimEngine, CosimRun
-from railquake.master.run import Batch, lanes_of
+from railquake.master.batch import Batch, lanes_of
 from railquake.master.scenario import load
 from railquake.models import excitation as ex
 from railquake.models.monolithic import Monolithic

@@ -111,7 +111,7 @@ def test_run_dask_key_sends_the_batches_and_keeps_the_run_identity(cluster, loca
     """``[run] dask`` in the scenario does what --dask does, and a run
     started on the local pool resumes on the cluster: where a run goes is
     not part of its identity (results.run_key)."""
-    from railquake.master import run as run_mod
+    from railquake.master import executors
 
     text = TINY.read_text()
     here = tmp_path / "case.toml"
@@ -138,7 +138,8 @@ def test_run_dask_key_sends_the_batches_and_keeps_the_run_identity(cluster, loca
     def no_local_pool(*a, **k):
         raise AssertionError("[run] dask is set: the local pool must not run")
 
-    monkeypatch.setattr(run_mod, "_run_pool", no_local_pool)
+    monkeypatch.setattr(executors.InProcess, "map", no_local_pool)
+    monkeypatch.setattr(executors.ProcessPool, "map", no_local_pool)
     execute(load(there), "all", "monolithic", out, resume=True, progress=False)
     same(datasets(out), local)
 

@@ -94,15 +94,13 @@ def test_resume_skips_complete_and_finishes_partial(study, monkeypatch):
         f["raw/done"][-1] = False
         f["raw/pem_contrib"][:, -1, :] = 0.0
     calls = []
-    from railquake.master import run as run_mod
-
-    real = run_mod.execute
+    real = sweep.execute
 
     def spy(sc, method, engine, path, workers=0, resume=False, progress=True, **kw):
         calls.append((Path(path).name, resume))
         return real(sc, method, engine, path, workers, resume, progress, **kw)
 
-    monkeypatch.setattr("railquake.master.run.execute", spy)
+    monkeypatch.setattr(sweep, "execute", spy)
     sweep.run_sweep(load(TINY), [sweep.parse_set(s) for s in SETS], out, "pem",
                     "monolithic", workers=1, resume=True, progress=False, log=None)
     assert calls == [(cases[1].file, True)]

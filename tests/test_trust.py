@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
+from railquake.master import executors
 from railquake.master import run as run_mod
 from railquake.master.cli import main
 from railquake.master.results import OutputLock, partial_path
@@ -109,8 +110,8 @@ def test_bad_workers_and_out_leave_the_existing_file(tmp_path, capsys, precious)
 
 
 def test_workers_are_capped_at_the_cores():
-    assert run_mod.worker_count(1000, 50) == (os.cpu_count() or 1)
-    assert run_mod.worker_count(0, 1) == 1
+    assert executors.worker_count(1000, 50) == (os.cpu_count() or 1)
+    assert executors.worker_count(0, 1) == 1
 
 
 def test_second_run_on_a_held_out_is_refused(tmp_path, capsys, precious):

@@ -16,6 +16,7 @@ import pytest
 from railquake.master import cli
 from railquake.master.run import execute
 from railquake.master.scenario import load, to_toml
+from railquake.master.user_vehicle import attached
 from railquake.models import variants, vehicle
 from railquake.models.channels import VehicleChannels
 from railquake.models.parameters import resolve
@@ -83,8 +84,12 @@ def write_scenario(path: Path, fmu) -> Path:
 
 
 def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
-    # relative to the scenario file, as a user writes it
-    sc_user = load(write_scenario(tmp_path / "mine.toml", fmus[""]))
+    # the FMU named in the scenario file, as a user writes it; found and checked by
+    # the step between loading and running (load itself opens no FMU)
+    mine = load(write_scenario(tmp_path / "mine.toml", fmus[""]))
+    assert mine.params["cosim"]["vehicle_fmu"] == str(fmus[""])
+    sc_user = attached(mine)
+    assert mine.params["cosim"]["vehicle_fmu"] == str(fmus[""])  # not changed
     assert sc_user.params["cosim"]["vehicle_fmu"] == str(fmus[""].resolve())
     from railquake.master.cosim import CosimEngine
 
@@ -106,6 +111,9 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
             np.testing.assert_allclose(ga["sd"][:], gb["sd"][:], rtol=0,
                                        atol=1e-6 * scale, err_msg=n)
             assert gb["sd"][:].max() > 0, n
+            # the MV extremes over the analysis window, lane by lane as in one run
+            for k in ("mean_max", "mean_min"):
+                assert abs(ga.attrs[k] - gb.attrs[k]) <= 1e-6 * scale, (n, k)
 
 
 def test_relative_path_is_found_from_the_scenario(fmus, tmp_path):
@@ -114,7 +122,7 @@ def test_relative_path_is_found_from_the_scenario(fmus, tmp_path):
     sub = tmp_path / "sub"
     sub.mkdir()
     rel = Path(os.path.relpath(fmus[""], sub))  # as a user writes it
-    sc = load(write_scenario(sub / "rel.toml", rel))
+    sc = attached(load(write_scenario(sub / "rel.toml", rel)))
     assert Path(sc.params["cosim"]["vehicle_fmu"]) == fmus[""].resolve()
 
 
