@@ -2,7 +2,9 @@
 vehicle FMU (the built-in TrainVehicle or a user's, ``cosim.vehicle_fmu``)
 must declare for our master to run it.  Built from fmus.interface (names,
 units) and fmus.protocol (parameters), so the contract cannot drift from the
-units; docs/vehicle_interface.md explains it.  One lane: plain names."""
+units; docs/vehicle_interface.md explains it.  One lane: plain names.  Only
+the coupling interface is required; the report channels are ``optional``
+(checked where declared, left out of the results where not)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,12 +23,15 @@ class Required:
     variability: str
     unit: str | None  # None: no unit (dimensionless, Integer, String)
     why: str
+    optional: bool = False  # a report channel: checked if present, else left out
 
 
 def required(n_axles: int, channels: list, jacobi: bool,
              ground: bool = False) -> list[Required]:
     """Every variable a one-lane vehicle FMU needs for a train of ``n_axles``
-    axles, whose report ``channels`` [(name, unit)] the vehicle computes;
+    axles, whose report ``channels`` [(name, unit)] the vehicle computes (the
+    channels ``optional``: a vehicle without one runs, the channel is left
+    out of the results);
     ``jacobi``: cosim.ordering = "jacobi" (the motion predicted one step ahead
     is an input too); ``ground``: the earthquake is on, so the ground
     acceleration is an input (the effective force on the bodies under
@@ -67,7 +72,7 @@ def required(n_axles: int, channels: list, jacobi: bool,
                                     "primary suspension force"))
     for name, unit in channels:
         out.append(Required(name, "Real", "output", "continuous", fmi_unit(unit),
-                            "report channel"))
+                            "report channel", optional=True))
     return out
 
 

@@ -30,12 +30,12 @@ from railquake.fmus import interface as nm
 from railquake.fmus import protocol
 from railquake.fmus.build import build_all
 from railquake.models.excitation import enabled_sources, excited_sources
-from railquake.models.outline import outline
 from railquake.models.recorder import Recorder
 
 from . import user_vehicle
 from .fmu_unit import FmuUnit, UnitError, UnitFile
 from .scenario import to_toml
+from .vehicle_instances import VehicleInstances
 
 FMU_DIR = None  # the FMU cache of fmus.build (~/.cache/railquake/fmus)
 INIT_ITERATIONS = 6  # static vehicle/structure iterations (contraction ~0.01 each)
@@ -98,14 +98,17 @@ class CosimEngine:
     def __init__(self, p: dict, fmu_dir=FMU_DIR, log=None):
         self.p = p
         self.user_vehicle = user_vehicle.fmu_path(p)  # a user's vehicle FMU, or None
-        self.lanes = user_vehicle.unit_lanes(p)  # one with a user's FMU
+        self.lanes = user_vehicle.unit_lanes(p)  # one: a user's FMU lane by lane
+        # a user's one-lane FMU instantiated once per lane (master.vehicle_instances)
+        self.per_lane = bool(self.user_vehicle) and self.lanes > 1
         self.text = to_toml(p)
         self.paths = build_all(self.text, self.lanes, fmu_dir, p["train"]["vehicle_model"],
                                log)
         if self.user_vehicle:  # checked against the vehicle interface at load
             user_vehicle.check(self.user_vehicle, p)
             self.paths["vehicle"] = self.user_vehicle
-        self.channels = outline(p).channels  # canonical order (as the monolithic)
+        # canonical order (as the monolithic), without those a user's FMU lacks
+        self.channels = user_vehicle.report_outline(p).channels
         self._files = {}  # UnitFile per kind, read once for all the engine's batches
 
     def unit_file(self, kind: str) -> UnitFile:
@@ -119,9 +122,9 @@ class CosimEngine:
         the lanes become the excitation unit's integer lane table here, at
         the FMU boundary."""
         n = len(gravity)
-        if self.user_vehicle and n > 1:  # one-lane units: lane by lane
+        if self.user_vehicle and self.lanes == 1 and n > 1:  # one-lane units: lane by lane
             return user_vehicle.lane_by_lane(self, lanes.table(), gravity, out_every,
-                                             progress, extremes)
+                                             progress, extremes, t_from)
         if n > self.lanes:
             raise ValueError(f"{n} lanes in a batch; the FMUs were built for {self.lanes}")
         table = {k: np.concatenate([v, np.zeros(self.lanes - n, dtype=v.dtype)])
@@ -142,9 +145,12 @@ class CosimRun:
         self.t0 = _time.perf_counter()
         self.gs = self.p["cosim"]["ordering"] == "gauss-seidel"
         self.u = {}
+        idle = (np.asarray(table["mode"]) == 0) & (np.asarray(gravity) == 0)
         try:
             for k in engine.paths:
-                self.u[k] = FmuUnit(engine.unit_file(k), k)
+                self.u[k] = (VehicleInstances(engine.unit_file(k), self.lanes, ~idle)
+                             if k == "vehicle" and engine.per_lane
+                             else FmuUnit(engine.unit_file(k), k))
             values = protocol.setup_values(self.p, engine.text, self.p["cosim"]["ordering"],
                                            gravity, table)
             for kind, unit in self.u.items():
@@ -152,7 +158,6 @@ class CosimRun:
             u = self.u
             # only the values that can differ from zero cross (fmus.protocol.exchanged)
             excited = excited_sources(table, enabled_sources(self.p))
-            idle = (np.asarray(table["mode"]) == 0) & (np.asarray(gravity) == 0)
             keep = lambda names: protocol.exchanged(names, self.lanes, excited, idle)
             self.l_exc = link(u["excitation"], u["structure"], keep=keep)  # None: no excitation
             self.l_ground = link(u["excitation"], u["vehicle"], keep=keep)  # ground.acc_y/_z

@@ -23,13 +23,14 @@ from railquake.models import excitation as ex
 from railquake.models import random_vibration as rv
 from railquake.models import safety
 from railquake.models.analysis import Window, analysis_window
-from railquake.models.outline import Outline, outline
+from railquake.models.outline import Outline
 
 from railquake.models.parameters import ParameterError
 
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
 from .scenario import Scenario, load
+from .user_vehicle import report_outline
 
 
 @dataclass
@@ -262,7 +263,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     out = Path(out)
     p = sc.params
     dask = dask or p["run"]["dask"] or None  # --dask overrides [run] dask
-    plan = make_plan(p, method, outline(p), engine)
+    # without the report channels a user's vehicle FMU lacks (master.user_vehicle)
+    plan = make_plan(p, method, report_outline(p), engine)
     check_out(out)
     with OutputLock(out):
         prepare_engine(engine, p, log=print if progress else None)

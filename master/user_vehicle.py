@@ -6,12 +6,16 @@ place of the built-in vehicle unit.
   interface (fmus.vehicle_contract: names, types, causality, variability,
   units, the number of axles against the train) before anything runs; the
   first mismatch is one line naming ``cosim.vehicle_fmu`` (exit code 2).
-* The lane rule: a user's FMU has one lane (plain variable names), so with
-  it the co-simulation engine builds its own structure and excitation units
-  with one lane too, and runs every lane of a batch as a co-simulation of its
-  own (``lane_by_lane``); ``run.lanes`` still sets how many lanes a batch (a
-  process pool task) has.  Results are those of a multi-lane run: the lanes
-  are independent.
+* The lane rule: a user's FMU has one lane (plain variable names); the
+  co-simulation instantiates it once per lane of a batch beside the batched
+  structure and excitation units (master.vehicle_instances).  Only an FMU
+  whose modelDescription sets ``canBeInstantiatedOnlyOncePerProcess`` runs
+  every lane as a one-lane co-simulation of its own (``lane_by_lane``, with
+  one-lane structure and excitation units: slow).  Results are those of a
+  multi-lane run either way: the lanes are independent.
+* Report channels are optional: those of the scenario's train the FMU does
+  not output are left out of the results (``report_outline``), with a
+  one-line notice at load.
 
 The FMU is native code (here: Python) running with the user's permissions:
 the check is of its interface, it does not make the FMU safe
@@ -20,13 +24,19 @@ from a results file.
 """
 from __future__ import annotations
 
+import dataclasses
 import re
+import sys
 import zipfile
 from pathlib import Path
+from xml.etree.ElementTree import iterparse
 
 import numpy as np
 
+from railquake.models.outline import Outline, outline
 from railquake.models.parameters import ParameterError
+
+from .fmu_unit import read_variables
 
 KEY = "cosim.vehicle_fmu"
 
@@ -38,8 +48,37 @@ def fmu_path(p: dict) -> Path | None:
 
 
 def unit_lanes(p: dict) -> int:
-    """Lanes of the master's units: one with a user's vehicle FMU."""
-    return 1 if fmu_path(p) else max(1, p["run"]["lanes"])
+    """Lanes of the master's units: one with a user's vehicle FMU that can be
+    instantiated only once per process (lane by lane), else run.lanes."""
+    path = fmu_path(p)
+    return 1 if path and once_per_process(path) else max(1, p["run"]["lanes"])
+
+
+def once_per_process(path) -> bool:
+    """The FMU's modelDescription sets canBeInstantiatedOnlyOncePerProcess."""
+    with zipfile.ZipFile(path) as z, z.open("modelDescription.xml") as f:
+        for _, el in iterparse(f):
+            if el.tag == "CoSimulation":
+                return el.get("canBeInstantiatedOnlyOncePerProcess", "false") == "true"
+    return False
+
+
+def absent_channels(p: dict) -> list:
+    """The report channels of the scenario's train the user's vehicle FMU does
+    not output (none for the built-in vehicle)."""
+    path = fmu_path(p)
+    if path is None:
+        return []
+    have = {v.name for v in read_variables(path)[2] if v.causality == "output"}
+    return [name for name, _ in train_interface(p)[1] if name not in have]
+
+
+def report_outline(p: dict) -> Outline:
+    """models.outline.outline without the channels the vehicle FMU lacks: what
+    the engine records and the results file holds."""
+    out, absent = outline(p), set(absent_channels(p))
+    return dataclasses.replace(out, channels=[c for c in out.channels
+                                              if c.name not in absent])
 
 
 def require_cosim(p: dict, engine: str) -> None:
@@ -60,7 +99,22 @@ def attach(p: dict, base_dir=None) -> dict:
     path = path.resolve()
     p["cosim"]["vehicle_fmu"] = str(path)
     check(path, p)
+    for line in notices(p):
+        print(f"railquake: note: {KEY}: {path.name}: {line}", file=sys.stderr)
     return p
+
+
+def notices(p: dict) -> list:
+    """What a run with the user's FMU does differently, one line each."""
+    out = []
+    absent = absent_channels(p)
+    if absent:
+        out.append(f"has no {', '.join(absent)}: left out of the results")
+    if once_per_process(fmu_path(p)) and p["run"]["lanes"] > 1:
+        out.append("canBeInstantiatedOnlyOncePerProcess=\"true\": every lane runs as a "
+                   "one-lane co-simulation of its own (one-lane structure and excitation "
+                   "units; many times slower than one instance per lane)")
+    return out
 
 
 def _fail(path: Path, msg: str):
@@ -108,6 +162,8 @@ def check(path: Path, p: dict) -> None:
     ground = bool(p["seismic"]["enabled"])
     for req in required(n_axles, channels, p["cosim"]["ordering"] == "jacobi", ground):
         v = have.get(req.name)
+        if v is None and req.optional:  # a report channel: left out of the results
+            continue
         if v is None:
             _fail(path, f"has no {req.causality} {req.name!r} ({req.type}"
                         f"{', ' + req.unit if req.unit else ''}: {req.why})")
@@ -144,7 +200,8 @@ def train_interface(p: dict) -> tuple[int, list]:
 
 
 # ------------------------------------------------------------------ running
-def lane_by_lane(engine, table: dict, gravity, out_every: int, progress, extremes: bool):
+def lane_by_lane(engine, table: dict, gravity, out_every: int, progress, extremes: bool,
+                 t_from: float = 0.0):
     """Run every lane of a batch as its own one-lane co-simulation and stack
     the results (the lane rule of this module)."""
     from .cosim import CosimRun
@@ -153,7 +210,7 @@ def lane_by_lane(engine, table: dict, gravity, out_every: int, progress, extreme
     for lane in range(len(gravity)):
         one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
         with CosimRun(engine, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
-            parts.append(run.loop(1, out_every, progress, extremes))
+            parts.append(run.loop(1, out_every, progress, extremes, t_from))
     res = parts[0]
     res.values = np.concatenate([r.values for r in parts], axis=2)
     res.max = np.concatenate([r.max for r in parts], axis=1)

@@ -1,19 +1,28 @@
 """`[cosim] vehicle_fmu`: a vehicle FMU written outside the package (a linear
 vehicle given by its matrices, tests/data/user_vehicle/linear_vehicle.py,
 built here with pythonfmu) runs in place of the built-in unit and, given the
-matrices of the built-in ice3_5dof car, reproduces the built-in run; three
-wrong FMUs (a wrong name, a wrong unit, a wrong axle count) are each refused
-in one line naming the key, exit code 2, before anything runs."""
+matrices of the built-in ice3_5dof car, reproduces the built-in run, its
+extremes from the analysis window on too; three wrong FMUs (a wrong name, a
+wrong unit, a wrong axle count) are each refused in one line naming the key,
+exit code 2, before anything runs.  The built-in vehicle built as a one-lane
+unit and given as ``vehicle_fmu`` runs one instance per lane beside the
+batched units (and, marked canBeInstantiatedOnlyOncePerProcess, lane by
+lane) and gives the built-in path's results to 1e-9 of each channel's peak."""
 from __future__ import annotations
 
+import shutil
 import tomllib
+import zipfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
+from railquake.fmus.build import build_unit
 from railquake.master import cli
+from railquake.master.cosim import CosimEngine
+from railquake.master.vehicle_instances import VehicleInstances
 from railquake.master.run import execute
 from railquake.master.scenario import load, to_toml
 from railquake.models import variants, vehicle
@@ -89,7 +98,8 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
     from railquake.master.cosim import CosimEngine
 
     eng = CosimEngine(sc_user.params)  # the user's FMU replaces the built unit
-    assert eng.paths["vehicle"] == fmus[""].resolve() and eng.lanes == 1
+    # five instances of it beside five-lane structure and excitation units
+    assert eng.paths["vehicle"] == fmus[""].resolve() and eng.lanes == 5 and eng.per_lane
     execute(sc_user, "pem", "cosim", tmp_path / "user.h5", workers=1, progress=False)
     ref = load(write_scenario(tmp_path / "builtin.toml", ""))
     execute(ref, "pem", "cosim", tmp_path / "builtin.h5", workers=1, progress=False)
@@ -106,6 +116,142 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
             np.testing.assert_allclose(ga["sd"][:], gb["sd"][:], rtol=0,
                                        atol=1e-6 * scale, err_msg=n)
             assert gb["sd"][:].max() > 0, n
+    # every statistic, the extremes from the analysis window (tiny.toml: 0.2 s)
+    # and the exceedance probabilities too
+    worst = differences(tmp_path / "user.h5", tmp_path / "builtin.h5")
+    assert max(worst.values()) < 1e-6, max(worst, key=worst.get)
+
+
+def differences(fa: Path, fb: Path) -> dict:
+    """{what: |a - b|} of every numeric dataset and attribute of every
+    channel of two results files, over the channel's peak (max |MV|, max SD;
+    its square for variances and PSDs); exceedance probabilities absolute.
+    The channels must be the same."""
+    out = {}
+
+    def numeric(x):
+        return np.asarray(x).dtype.kind in "fiu"
+
+    def walk(x, y, where, peak):
+        for k, v in y.attrs.items():
+            if numeric(v):
+                out[f"{where}@{k}"] = np.abs(np.asarray(x.attrs[k], float)
+                                             - np.asarray(v, float)).max() / peak
+        if isinstance(y, h5py.Dataset):
+            if numeric(y[()]):
+                sq = {"var", "psd"} & set(where.split("/"))
+                out[where] = np.abs(x[()] - y[()]).max() / peak ** (2 if sq else 1)
+        else:
+            for k in y:
+                walk(x[k], y[k], f"{where}/{k}", peak)
+
+    with h5py.File(fa, "r") as a, h5py.File(fb, "r") as b:
+        names = [str(n) for n in b["raw"].attrs["channels"]]
+        assert [str(n) for n in a["raw"].attrs["channels"]] == names
+        for n in names:
+            gb = b["channels"][n]
+            peak = max(np.abs(gb["mean"][:]).max(), gb["sd"][:].max())
+            assert peak > 0, n
+            walk(a["channels"][n], gb, n, peak)
+            if n in b["safety"]:
+                walk(a["safety"][n], b["safety"][n], f"safety/{n}", 1.0)
+    return out
+
+
+# the earthquake on, every source with one frequency: 13 lanes in one batch
+ONE_LANE = {"pem": {"n_irregularity": 1, "n_seismic": 1}, "run": {"lanes": 16}}
+
+
+def tiny(**over) -> dict:
+    d = tomllib.loads((DATA / "tiny.toml").read_text())
+    for sec, table in over.items():
+        d.setdefault(sec, {}).update(table)
+    return d
+
+
+@pytest.fixture(scope="module")
+def builtin_one_lane(tmp_path_factory):
+    """The built-in 23-DOF vehicle built as a one-lane unit for tiny.toml,
+    and a copy whose modelDescription says canBeInstantiatedOnlyOncePerProcess."""
+    tmp = tmp_path_factory.mktemp("one_lane")
+    p = resolve(tiny(**ONE_LANE))
+    src = build_unit("vehicle", to_toml(p), 1, None, p["train"]["vehicle_model"])
+    many = shutil.copy(src, tmp / "Vehicle.fmu")
+    once = tmp / "VehicleOnce.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(once, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                flag = 'canBeInstantiatedOnlyOncePerProcess="false"'
+                assert text.count(flag) == 1
+                data = text.replace(flag, flag.replace("false", "true")).encode()
+            zout.writestr(item, data)
+    return Path(many), once
+
+
+def run_tiny(tmp: Path, name: str, fmu="", **over) -> Path:
+    d = tiny(**{**ONE_LANE, **over})
+    d.setdefault("cosim", {})["vehicle_fmu"] = str(fmu)
+    (tmp / f"{name}.toml").write_text(to_toml(d))
+    return execute(load(tmp / f"{name}.toml"), "pem", "cosim", tmp / f"{name}.h5",
+                   workers=1, progress=False)
+
+
+def test_the_built_in_vehicle_as_one_lane_fmu_runs_one_instance_per_lane(
+        builtin_one_lane, tmp_path):
+    many, _ = builtin_one_lane
+    user = run_tiny(tmp_path, "user", many)
+    eng = CosimEngine(load(tmp_path / "user.toml").params)
+    assert eng.lanes == 16 and eng.per_lane  # N-lane structure, N vehicle instances
+    ref = run_tiny(tmp_path, "builtin")
+    worst = differences(user, ref)
+    assert len(worst) > 200 and any("@p_exceed" in k for k in worst)
+    assert any(k.endswith("@sd_max") for k in worst)
+    assert max(worst.values()) < 1e-9, max(worst, key=worst.get)
+
+
+def test_an_fmu_instantiated_once_per_process_runs_lane_by_lane_with_the_window(
+        builtin_one_lane, tmp_path, capsys):
+    _, once = builtin_one_lane
+    # five lanes (the mean, a frequency's two parts of two sources: vertical and
+    # lateral channels each with a response, not round-off)
+    few = {"pem": {"n_irregularity": 1, "n_seismic": 1, "sources": ["vertical", "alignment"]}}
+    user = run_tiny(tmp_path, "once", once, **few)
+    err = capsys.readouterr().err
+    assert "canBeInstantiatedOnlyOncePerProcess" in err and "one-lane co-simulation" in err
+    assert CosimEngine(load(tmp_path / "once.toml").params).lanes == 1
+    ref = run_tiny(tmp_path, "builtin", **few)
+    worst = differences(user, ref)
+    assert any(k.endswith("@mean_max") for k in worst)
+    assert max(worst.values()) < 1e-9, max(worst, key=worst.get)
+
+
+def test_vehicle_instances_exchange_each_lanes_values(builtin_one_lane):
+    """The fan-out alone: values set on lane names reach the instance of that
+    lane in any order of the names; an idle lane has no instance and reads 0."""
+    from railquake.master.fmu_unit import UnitFile
+
+    many, _ = builtin_one_lane
+    f = UnitFile(many)
+    units = VehicleInstances(f, 3, [True, False, True])
+    try:
+        assert sorted(units.units) == [0, 2]
+        assert "gravity[1]" in units.vars and "axle[1].offset" in units.vars
+        units.set_values({"gravity[0]": 1, "gravity[2]": 0, "speed_kmh": 250.0})
+        names = ["wheelset[2].z[2]", "wheelset[1].z[0]", "wheelset[1].z[1]",
+                 "wheelset[1].z[2]"]
+        b = units.block(names)
+        units.set(b, [4.0, 1.0, 2.0, 3.0])
+        got = units.block(names)
+        assert list(units.get(got)) == [4.0, 1.0, 0.0, 3.0]
+        for l, name, value in ((0, "wheelset[1].z", 1.0), (2, "wheelset[1].z", 3.0),
+                               (2, "wheelset[2].z", 4.0)):
+            assert units.units[l].unit.get_real([name])[0] == value
+        assert units.units[0].unit.get_real(["speed_kmh"])[0] == 250.0
+    finally:
+        units.close()
+        f.close()
 
 
 def test_relative_path_is_found_from_the_scenario(fmus, tmp_path):
