@@ -220,7 +220,12 @@ def compare(paths: list, out: Path, plots: bool = True) -> dict:
     write_csv(out / "compare.csv", table)
     figs = {n: figure(files, n, out) for n in names} if plots else {}
     (out / "compare.md").write_text(markdown(files, names, skipped, notes, table, figs))
-    return {"compared": names, "skipped": skipped, "notes": notes, "rows": table}
+    # per file, the channels another file has and it lacks (a vehicle FMU with
+    # fewer report channels, docs/vehicle_interface.md)
+    every = list(dict.fromkeys(n for fd in files for n in fd.channels))
+    lacks = {fd.label: [n for n in every if n not in fd.channels] for fd in files}
+    return {"compared": names, "skipped": skipped, "notes": notes, "rows": table,
+            "lacks": {k: v for k, v in lacks.items() if v}}
 
 
 def compare_command(args) -> int:
@@ -237,6 +242,8 @@ def compare_command(args) -> int:
         return 2
     print(f"{out}: compare.md, compare.csv; {len(res['compared'])} channels compared, "
           f"{len(res['skipped'])} not")
+    for label, names in res["lacks"].items():
+        print(f"  {label} lacks {len(names)} channels the others have: " + ", ".join(names))
     for name, why in res["skipped"]:
         print(f"  not compared: {name}: {why}")
     return 0
