@@ -10,6 +10,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import tomli_w
+
 from railquake.models.parameters import ParameterError, resolve
 
 
@@ -62,18 +64,9 @@ def from_dict(overrides: dict) -> Scenario:
 
 
 def to_toml(d: dict) -> str:
-    """TOML text of a (partial or resolved) parameter mapping."""
-    lines = []
-    for sec, table in d.items():
-        lines.append(f"[{sec}]")
-        for k, v in table.items():
-            if isinstance(v, bool):
-                s = "true" if v else "false"
-            elif isinstance(v, str):
-                s = f'"{v}"'
-            elif isinstance(v, (list, tuple)):
-                s = "[" + ", ".join(f'"{x}"' for x in v) + "]"
-            else:
-                s = repr(v)
-            lines.append(f"{k} = {s}")
-    return "\n".join(lines) + "\n"
+    """TOML text of a (partial or resolved) parameter mapping, written by
+    tomli-w: strings escaped (quotes, backslashes, control characters),
+    lists and tables kept as they are.  The text is the FMU cache key and
+    every unit's ``scenario`` parameter; ``tomllib.loads`` gives ``d`` back
+    (tuples as lists)."""
+    return tomli_w.dumps(d)

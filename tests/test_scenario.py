@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 
 import pytest
 
 from conftest import ROOT
 from railquake.master import scenario
 from railquake.master.scenario import ScenarioError
-from railquake.models.parameters import defaults
+from railquake.models.parameters import defaults, resolve
 
 BAD = [
     ({"bridges": {"n_spans": 3}}, "bridges"),  # unknown section
@@ -108,3 +109,31 @@ def test_paper_scenario_resolves_to_exactly_the_defaults():
     for (sec, key), paper in NOT_PAPER.items():
         d[sec][key] = paper
     assert p == d
+
+
+HOSTILE_STRINGS = ['a "quoted" name', "back\\slash\\", "C:\\Users\\x\\car.fmu", "tab\there",
+                   "new\nline", "unicode: Zürich 東京 ☃", "'single' and \"double\"", "",
+                   "trailing space ", "#not a comment", "[not] = a table", "nul\x00byte",
+                   "\x7f\x1b[31m"]
+
+
+@pytest.mark.parametrize("text", HOSTILE_STRINGS)
+def test_to_toml_round_trips_hostile_strings(text):
+    """The writer escapes what TOML must escape: a string comes back as it
+    went in, alone, in a list and in an inline (nested) table."""
+    d = {"cosim": {"vehicle_fmu": text, "ordering": "jacobi"},
+         "pem": {"sources": (text, "vertical")},
+         "x": {"inner": {"s": text, "n": 1, "f": 0.1, "inf": float("inf"), "b": True}}}
+    back = tomllib.loads(scenario.to_toml(d))
+    assert back["cosim"] == d["cosim"]
+    assert back["pem"]["sources"] == [text, "vertical"]  # a list, not a string
+    assert back["x"] == d["x"]
+
+
+def test_to_toml_keeps_lists_and_numbers_typed():
+    """A resolved scenario written and read back resolves to itself (the
+    units parse this text: their parameters must be the master's)."""
+    p = scenario.load(ROOT / "scenarios" / "quick.toml").params
+    text = scenario.to_toml(p)
+    assert resolve(tomllib.loads(text)) == p
+    assert tomllib.loads(text)["pem"]["sources"] == list(p["pem"]["sources"])
