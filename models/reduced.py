@@ -40,8 +40,10 @@ from __future__ import annotations
 
 import hashlib
 import os
-import pickle
+import sys
+import zipfile
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -73,8 +75,10 @@ class ReducedStructure:
         self.band_m = band_m
         data, self.cache_file = _load_or_build(full, observation, cutoff_hz, band_m, cache_dir,
                                                log, order, read_dirs)
-        self.bands = _Bands(data.pop("band"))
-        self.__dict__.update(data)
+        self.bands = _Bands(data.band)
+        self.w2, self.PhiJ, self.J, self.Cqq = data.w2, data.PhiJ, data.J, data.Cqq
+        self.CqJ, self.PhiS, self.SJ = data.CqJ, data.PhiS, data.SJ
+        self.PhiP, self.PsiP = data.PhiP, data.PsiP
         self.n_modes = len(self.w2)
         self._dof2j = -np.ones(full.n_dof, dtype=int)
         self._dof2j[self.J] = np.arange(len(self.J))
@@ -500,8 +504,8 @@ def _build(full, pt_rows, cutoff_hz, band_m, log, order):
     for l in range(1, L + 1):  # symmetric up to round-off
         for A in "KMC":
             band[f"{A}{l}{l}"] = 0.5 * (band[f"{A}{l}{l}"] + band[f"{A}{l}{l}"].T)
-    return dict(w2=w2, PhiJ=PhiJ, J=J, band=band, Cqq=Cqq, CqJ=CqJ,
-                PhiS=Phi.T @ S, SJ=SJ, PhiP=pt_rows @ Phi, PsiP=PsiP)
+    return Reduction(w2=w2, PhiJ=PhiJ, J=J, band=band, Cqq=Cqq, CqJ=CqJ,
+                     PhiS=Phi.T @ S, SJ=SJ, PhiP=pt_rows @ Phi, PsiP=PsiP)
 
 
 def _band_product(store, P, rows_idx, AP, cols_idx, xJ, band_m, mirror=False, tile=64):
@@ -532,28 +536,138 @@ def _band(store, rows_idx, cols_idx, block, xJ, band_m, mirror=False):
         store[2].append(block[r, c])
 
 
-def _load_or_build(full, observation, cutoff_hz, band_m, cache_dir, log, order, read_dirs=()):
-    """The reduction's data and the file it is kept in (None: not kept)."""
+# ---------------------------------------------------------------- the cache
+@dataclass
+class Reduction:
+    """What a reduction computes, all arrays: the modes' squared circular
+    frequencies ``w2`` and their rows (``PhiJ`` at the rail DOFs ``J``,
+    ``PhiS`` of the seismic load, ``PhiP`` of the report points), the modal
+    damping ``Cqq``, per residual level the damping coupling ``CqJ``, seismic
+    load ``SJ`` and report rows ``PsiP``, and the band matrices ``band``
+    (name -> CSR over the rail DOFs)."""
+
+    w2: np.ndarray
+    PhiJ: np.ndarray
+    J: np.ndarray
+    band: dict
+    Cqq: np.ndarray
+    CqJ: list
+    PhiS: np.ndarray
+    SJ: list
+    PhiP: np.ndarray
+    PsiP: list
+
+
+FORMAT = "railquake-reduced-1"  # the file's layout (a member ``format``)
+_ARRAYS = ("w2", "PhiJ", "J", "Cqq", "PhiS", "PhiP")
+_LEVELS = ("CqJ", "SJ", "PsiP")  # one array per residual level
+
+
+def _members(r: Reduction) -> dict:
+    """The file's arrays: plain ones by name, a level list as ``name/l``, a
+    band matrix as ``band/<name>/{data,indices,indptr,shape}``."""
+    out = {k: np.asarray(getattr(r, k)) for k in _ARRAYS}
+    for k in _LEVELS:
+        for l, a in enumerate(getattr(r, k)):
+            out[f"{k}/{l}"] = np.asarray(a)
+    out["band_names"] = np.array(list(r.band), dtype=str)  # in their order
+    for name, A in r.band.items():
+        A = A.tocsr()
+        out.update({f"band/{name}/data": A.data, f"band/{name}/indices": A.indices,
+                    f"band/{name}/indptr": A.indptr,
+                    f"band/{name}/shape": np.array(A.shape, dtype=np.int64)})
+    return out
+
+
+def _digest(members: dict) -> str:
+    """SHA-256 over every member's name, dtype, shape and bytes."""
+    h = hashlib.sha256()
+    for k in sorted(members):
+        a = np.ascontiguousarray(members[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save(r: Reduction, path: Path, key: str) -> None:
+    """Write the reduction as an .npz of plain arrays (no object arrays: it
+    is read with ``allow_pickle=False``), with its key and the SHA-256 of its
+    arrays recorded inside; atomically (a reader sees no file or a whole one)."""
+    members = _members(r)
+    meta = {"format": np.array(FORMAT), "key": np.array(key),
+            "sha256": np.array(_digest(members))}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # one per writer
+    np.savez(tmp, **members, **meta)
+    tmp.replace(path)
+
+
+def load(path: Path, key: str) -> Reduction:
+    """Read a reduction ``save`` wrote; ValueError (one line: why) if the file
+    is damaged, not one, or of another key.  Nothing in it can run code."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            members = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise ValueError(f"not a readable array file ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    meta = {k: members.pop(k, None) for k in ("format", "key", "sha256")}
+    if meta["format"] is None or str(meta["format"]) != FORMAT:
+        raise ValueError(f"not a reduction file of format {FORMAT}")
+    if meta["key"] is None or str(meta["key"]) != key:
+        raise ValueError("its key is not this structure's")
+    if meta["sha256"] is None or str(meta["sha256"]) != _digest(members):
+        raise ValueError("its SHA-256 differs from the one recorded when it was written")
+    try:
+        levels = {k: [members[f"{k}/{l}"] for l in range(_count(members, k))]
+                  for k in _LEVELS}
+        names = [str(n) for n in members["band_names"]]
+        band = {n: sp.csr_matrix((members[f"band/{n}/data"], members[f"band/{n}/indices"],
+                                  members[f"band/{n}/indptr"]),
+                                 shape=tuple(int(x) for x in members[f"band/{n}/shape"]))
+                for n in names}
+        return Reduction(band=band, **{k: members[k] for k in _ARRAYS}, **levels)
+    except (KeyError, ValueError, TypeError) as e:
+        raise ValueError(f"an incomplete reduction file ({e})") from None
+
+
+def _count(members: dict, k: str) -> int:
+    return sum(1 for m in members if m.startswith(f"{k}/"))
+
+
+def _key(full, observation, cutoff_hz, band_m, order) -> str:
+    """The reduction's key: a SHA-256 of the structure's matrices and the
+    reduction's settings."""
     h = hashlib.sha256()
     for a in (full.K, full.M, full.C):
         h.update(a.data.tobytes()), h.update(a.indices.tobytes())
     h.update(full.seismic.tobytes())
     h.update(observation.data.tobytes()), h.update(observation.indices.tobytes())
     h.update(f"{cutoff_hz}|{band_m}|{order}|{SCALE_HZ}|v3".encode())
-    name = f"reduced-{h.hexdigest()[:20]}.pkl"
+    return h.hexdigest()
+
+
+def _load_or_build(full, observation, cutoff_hz, band_m, cache_dir, log, order, read_dirs=()):
+    """The reduction and the file it is kept in (None: not kept).  The file
+    is ``reduced-<key>.npz`` (an older ``.pkl`` of the same key is never
+    read); one that is damaged or not what its name says is rebuilt, with a
+    one-line notice."""
+    key = _key(full, observation, cutoff_hz, band_m, order)
+    name = f"reduced-{key[:20]}.npz"
+    notice = log or (lambda line: print(line, file=sys.stderr))
     for d in read_dirs:
         if d and (Path(d) / name).exists():
-            with open(Path(d) / name, "rb") as fh:
-                return pickle.load(fh), Path(d) / name
+            try:
+                return load(Path(d) / name, key), Path(d) / name
+            except ValueError as e:
+                notice(f"railquake: ignoring {Path(d) / name}: {e}")
     path = Path(cache_dir) / name if cache_dir else None
     if path is not None and path.exists():
-        with open(path, "rb") as fh:
-            return pickle.load(fh), path
+        try:
+            return load(path, key), path
+        except ValueError as e:
+            notice(f"railquake: rebuilding the modal reduction {path}: {e}")
     data = _build(full, observation, cutoff_hz, band_m, log, order)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one per writer
-        with open(tmp, "wb") as fh:
-            pickle.dump(data, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        tmp.replace(path)
+        save(data, path, key)
     return data, path

@@ -68,4 +68,4 @@ def test_plain_structure_unit_carries_its_modal_reduction(built, tmp_path):
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert not list(Path(empty).rglob("reduced-*.pkl"))
+    assert not list(Path(empty).rglob("reduced-*.npz"))

@@ -161,3 +161,121 @@ def test_sliced_modes_are_the_lowest_eigenpairs(systems):
     assert np.allclose(w2, ref, rtol=1e-7, atol=0)
     G = phi.T @ (full.M @ phi)
     assert np.abs(G - np.eye(len(w2))).max() < 1e-8
+
+
+# ---------------------------------------------------------------- the cache
+def _reduce(sys_, cache_dir, log=None):
+    from railquake.models.reduced import ReducedStructure
+
+    s = sys_.p["solver"]
+    return ReducedStructure(sys_.full, sys_.full.observation, sys_.axles.n_contacts,
+                            s["modal_cutoff"], s["residual_band"], cache_dir, log,
+                            s["residual_order"])
+
+
+@pytest.fixture(scope="module")
+def cached(systems, tmp_path_factory):
+    """A reduction written into an empty cache folder (its file and arrays)."""
+    d = tmp_path_factory.mktemp("reduced_cache")
+    red = _reduce(systems["modal"], d)
+    return red.cache_file, red
+
+
+def _same(a, b):
+    M1, C1, K1 = a.matrices(contact_x_of(a))
+    M2, C2, K2 = b.matrices(contact_x_of(a))
+    return all(np.array_equal(x, y) for x, y in ((M1, M2), (C1, C2), (K1, K2))) and \
+        np.array_equal(a.PhiP, b.PhiP) and np.array_equal(a.PhiJ, b.PhiJ)
+
+
+def contact_x_of(red):
+    lay = red.layout
+    return lay.bridge_start + 8.0 - np.array([0.0, 2.5, 17.5, 20.0])
+
+
+def test_cache_file_is_arrays_read_without_pickle(cached):
+    """The cache holds plain arrays (every member loads with
+    allow_pickle=False) and gives back the reduction it stored, bit for bit."""
+    path, red = cached
+    assert path.suffix == ".npz" and path.exists()
+    with np.load(path, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    again = _reduce_from(path, red)
+    assert again.cache_file == path and _same(red, again)
+
+
+def _reduce_from(path, red, log=None):
+    from railquake.models.reduced import ReducedStructure
+
+    p = red.full
+    return ReducedStructure(p, p.observation, red.n_rows // 2, _CUT, red.band_m, path.parent,
+                            log, red.order)
+
+
+_CUT = None
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _cutoff(systems):
+    global _CUT
+    _CUT = systems["modal"].p["solver"]["modal_cutoff"]
+
+
+def test_an_old_pickle_is_never_read(cached, tmp_path):
+    """A pickle in the cache folder under the old name (reduced-<key>.pkl)
+    whose unpickling would run code is ignored: no code runs."""
+    import pickle
+
+    path, red = cached
+    marker = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    d = tmp_path / "cache"
+    d.mkdir()
+    (d / path.with_suffix(".pkl").name).write_bytes(pickle.dumps(Evil()))
+    (d / path.name).write_bytes(path.read_bytes())
+    again = _reduce_from(d / path.name, red)
+    assert not marker.exists() and again.cache_file.suffix == ".npz" and _same(red, again)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped", "other_key", "not_zip",
+                                    "pickled_member"])
+def test_a_damaged_entry_is_rebuilt_with_a_notice(cached, tmp_path, damage):
+    """A truncated file, a changed array (its recorded SHA-256), one of
+    another structure (its key), garbage and an object array are each rebuilt,
+    with one line saying why."""
+    from railquake.models import reduced
+
+    path, red = cached
+    d = tmp_path / "cache"
+    d.mkdir()
+    bad = d / path.name
+    data = path.read_bytes()
+    if damage == "truncated":
+        bad.write_bytes(data[: len(data) // 2])
+    elif damage == "not_zip":
+        bad.write_bytes(b"\x80\x04garbage")
+    else:
+        with np.load(path, allow_pickle=False) as z:
+            members = {k: z[k] for k in z.files}
+        if damage == "flipped":
+            members["w2"] = members["w2"].copy()
+            members["w2"][0] *= 1.0 + 1e-12
+        elif damage == "other_key":
+            members["key"] = np.array("0" * 64)
+        else:
+            members["w2"] = np.array([{"x": 1}], dtype=object)
+        np.savez(bad, **members)
+        bad = bad if bad.exists() else bad.with_suffix(".npz")
+    lines = []
+    again = _reduce_from(bad, red, log=lines.append)
+    rebuilt = [ln for ln in lines if "rebuilding" in ln]
+    assert len(rebuilt) == 1 and str(bad) in rebuilt[0] and "\n" not in rebuilt[0]
+    # built again (the eigensolver's start vector is random: the same modes
+    # to its accuracy, their signs free)
+    assert np.allclose(again.w2, red.w2, rtol=1e-9, atol=0)
+    reduced.load(bad, reduced._key(red.full, red.full.observation, _CUT, red.band_m,
+                                   red.order))  # the file itself is sound again
