@@ -23,7 +23,7 @@ from railquake.fmus.build import build_all
 from railquake.models import excitation as ex
 from railquake.models import safety
 from railquake.models.analysis import Window, analysis_window
-from railquake.models.outline import Outline, outline
+from railquake.models.outline import Outline
 from railquake.models.parameters import ParameterError
 from railquake.models.system import System
 
@@ -182,7 +182,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     out = Path(out)
     p = sc.params
     dask = dask or p["run"]["dask"] or None
-    plan = make_plan(p, method, outline(p), engine)
+    # without the report channels a user's vehicle FMU lacks (master.user_vehicle)
+    plan = make_plan(p, method, user_vehicle.report_outline(p), engine)
     check_out(out)
     with OutputLock(out):
         prepare_engine(engine, p, log=print if progress else None)
