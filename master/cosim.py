@@ -104,7 +104,7 @@ class CosimEngine:
         self.text = to_toml(p)
         self.paths = build_all(self.text, self.lanes, fmu_dir, p["train"]["vehicle_model"],
                                log)
-        if self.user_vehicle:  # checked against the vehicle interface at load
+        if self.user_vehicle:  # checked again here (user_vehicle.attached checks it first)
             user_vehicle.check(self.user_vehicle, p)
             self.paths["vehicle"] = self.user_vehicle
         # canonical order (as the monolithic), without those a user's FMU lacks
