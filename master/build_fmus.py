@@ -4,11 +4,13 @@ coupled system as one FMU (``--system``, master.system_fmu)."""
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 from railquake.fmus.build import build_all
 from railquake.models.parameters import resolve
 
+from . import errors
+from .errors import InputError
+from .outpath import folder_out
 from .scenario import Scenario, load, to_toml
 from .ssp import write_ssp
 from .system_fmu import system_command
@@ -19,20 +21,22 @@ def build_command(args) -> int:
     three units as DIR/<Unit>.fmu and the scenario's SSP as DIR/<name>.ssp
     (which holds the one-lane units, for a gravity run in another master);
     with ``--system`` the coupled system as one FMU (master.system_fmu)."""
+    if args.lanes < 1:
+        raise InputError(f"--lanes must be at least 1 (got {args.lanes})")
+    args.out = folder_out(args.out, "build/fmus")
     if getattr(args, "system", False):
         return system_command(args)
 
     sc = load(args.scenario) if args.scenario else Scenario(None, "", resolve({}))
     p = sc.params
-    paths = build_all(to_toml(p), args.lanes, None, p["train"]["vehicle_model"], log=print)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    paths = build_all(to_toml(p), args.lanes, None, p["train"]["vehicle_model"], log=errors.say)
+    out = args.out
     for kind, path in paths.items():
         dest = out / path.name
         part = dest.with_name(dest.name + ".part")
         shutil.copyfile(path, part)
         part.replace(dest)
-        print(f"{kind:10s} {dest}")
+        errors.say(f"{kind:10s} {dest}")
     ssp = write_ssp(sc, out / f"{sc.name}.ssp")
     print(f"{'ssp':10s} {ssp}")
     return 0

@@ -1,7 +1,8 @@
 """Command line: ``railquake`` (also ``python -m railquake.master``).
 
-Exit codes: 0 success, 1 a run failed (divergence, interrupted), 2 bad input
-(scenario key, unit, range, file).
+Exit codes (master.errors, one table for every command): 0 success, 1 a
+failure (divergence, a unit that failed), 2 bad input (scenario key, option,
+file, --out), 130 interrupted; every failure is one line on stderr.
 """
 from __future__ import annotations
 
@@ -9,15 +10,21 @@ import argparse
 import json
 import sys
 
-from .scenario import ScenarioError, load
+from . import errors
+from .errors import InputError  # noqa: F401 - raised by the commands (exit code 2)
+from .scenario import load
 
 
-class InputError(ValueError):
-    """Bad input other than a scenario key (file, option); exit code 2."""
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line and exit code 2, like every
+    other bad input (the usage itself is what ``--help`` prints)."""
+
+    def error(self, message):
+        raise InputError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="railquake", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="railquake", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="run a scenario (mean, PEM, MCM) into an HDF5 file")
@@ -98,12 +105,16 @@ _STUDY_COMMANDS = {"sweep": ("sweep", "sweep_command"),
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
+    """Every command's exceptions become one line and an exit code here
+    (master.errors); ``run`` and ``sweep`` add what they left behind."""
     try:
-        return _dispatch(args)
-    except (ScenarioError, InputError) as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
+        code = _dispatch(_parser().parse_args(argv))
+        sys.stdout.flush()  # a closed stdout shows here, not after the exit code
+        return code
+    except SystemExit as e:  # --help, --version
+        return e.code if isinstance(e.code, int) else 0
+    except BaseException as e:  # noqa: BLE001 - the one place that maps them
+        return errors.handle(e)
 
 
 def _dispatch(args) -> int:

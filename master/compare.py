@@ -15,15 +15,16 @@ unpickled or executed, and never an FMU named by a file.
 from __future__ import annotations
 
 import csv
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from .report import (ReportError, _figure, _label, _log_axis, _plot, _save, _table,
-                     _tex, _ylabel, check)
+from .errors import InputError
+from .outpath import folder_out
+from .report import (_figure, _label, _log_axis, _plot, _save, _table,
+                     _tex, _ylabel, check, damaged)
 
 STYLES = [dict(color=c, lw=1.2, ls=ls) for c, ls in
           (("black", "-"), ("tab:red", "--"), ("tab:blue", "-."), ("tab:green", ":"),
@@ -53,6 +54,13 @@ def read(path: Path, label: str) -> FileData:
     """The statistics of a finished results file (report.check refuses
     anything else, in one line)."""
     check(path)
+    try:
+        return _read(path, label)
+    except (OSError, KeyError, ValueError) as e:
+        raise damaged(path, e) from None
+
+
+def _read(path: Path, label: str) -> FileData:
     with h5py.File(path, "r") as f:
         fd = FileData(path, label, str(f.attrs["method"]), str(f.attrs["engine"]))
         for name in (str(n) for n in f["raw"].attrs["channels"]):
@@ -226,15 +234,10 @@ def compare(paths: list, out: Path, plots: bool = True) -> dict:
 def compare_command(args) -> int:
     paths = [Path(p) for p in args.results]
     if len(paths) < 2:
-        print("railquake: error: compare needs at least two results files", file=sys.stderr)
-        return 2
-    out = Path(args.out) if args.out else \
-        paths[0].parent / ("compare_" + "_vs_".join(p.stem for p in paths[:3]))
-    try:
-        res = compare(paths, out, plots=not args.no_plots)
-    except ReportError as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
+        raise InputError("compare needs at least two results files")
+    out = folder_out(args.out,
+                     paths[0].parent / ("compare_" + "_vs_".join(p.stem for p in paths[:3])))
+    res = compare(paths, out, plots=not args.no_plots)  # ReportError: exit code 2
     print(f"{out}: compare.md, compare.csv; {len(res['compared'])} channels compared, "
           f"{len(res['skipped'])} not")
     for name, why in res["skipped"]:

@@ -17,7 +17,6 @@ horizontal lines) and :func:`_psd_map` (colour map).
 """
 from __future__ import annotations
 
-import sys
 import tomllib
 from pathlib import Path
 
@@ -31,6 +30,9 @@ from matplotlib.ticker import FuncFormatter
 
 from railquake.models.parameters import ParameterError, resolve
 
+from .errors import InputError
+from .outpath import folder_out
+from .results import lock_holder, unreadable
 from .summary import safety_rows, summary_rows, validity_notes
 
 # figure stem -> (title, channels): the paper's Figs. 6 (bridge) and 7 (car)
@@ -55,55 +57,59 @@ DOT_MAX = dict(color="tab:red", marker="o", ms=3.5, ls="none")
 DOT_MIN = dict(color="tab:blue", marker="s", ms=3.5, ls="none")
 
 
-class ReportError(ValueError):
+class ReportError(InputError):
     """A file the report refuses (exit code 2)."""
 
 
 # ------------------------------------------------------------------ command
 def report_command(args) -> int:
     path = Path(args.results)
-    out = Path(args.out) if args.out else path.with_name(f"{path.stem}_report")
+    check(path)  # ReportError: one line, exit code 2 (master.errors)
+    out = folder_out(args.out, path.with_name(f"{path.stem}_report"))
     try:
-        check(path)
-    except ReportError as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
-    links = write_report(path, out)
+        links = write_report(path, out)
+    except (OSError, KeyError) as e:
+        if getattr(e, "filename", None):  # writing the report, not reading the file
+            raise
+        raise damaged(path, e) from None
     print(f"{out}: summary.md and {sum(map(len, links.values()))} figures")
     return 0
+
+
+def damaged(path: Path, e: BaseException) -> ReportError:
+    """A results file that opened but whose contents cannot be read."""
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return ReportError(f"{path}: damaged: a part of the file cannot be read ({first})")
 
 
 def check(path: Path) -> None:
     """Refuse a missing file, one that is not a railquake results file and
     an unfinished one (root attribute complete = false)."""
-    lock = path.with_name(path.name.removesuffix(".partial") + ".lock")
-    writing = lock.exists() or path.name.endswith(".partial")
+    holder = lock_holder(path)  # a live run writing it (a killed run's lock is stale)
     if not path.is_file():
         part = path.with_name(path.name + ".partial")
         hint = f" (a run is writing {part}; report it when the run has finished)" \
+            if part.exists() and holder else f" (only the unfinished {part})" \
             if part.exists() else ""
         raise ReportError(f"{path}: no such results file{hint}")
     try:
         f = h5py.File(path, "r")
     except OSError as e:
-        if writing or "lock" in str(e):
-            raise ReportError(f"{path}: a railquake run is writing this file; report it "
-                              "when the run has finished") from None
-        raise ReportError(f"{path}: not an HDF5 file, so not a railquake results file") \
-            from None
+        raise ReportError(f"{path}: {unreadable(path, e)}") from None
     with f:
         missing = [a for a in REQUIRED_ATTRS if a not in f.attrs]
         missing += [d for d in ("time", "raw") if d not in f]
         if missing:
             raise ReportError(f"{path}: not a railquake results file (no '{missing[0]}')")
         if not bool(f.attrs["complete"]):
-            if lock.exists():
-                raise ReportError(f"{path}: a railquake run is writing this file "
-                                  "(complete = false); report it when the run has finished")
+            if holder:
+                raise ReportError(f"{path}: in use: railquake run (pid {holder}) is writing "
+                                  "it (complete = false); report it when the run has "
+                                  "finished")
             out = path.with_name(path.name.removesuffix(".partial"))
             raise ReportError(
-                f"{path}: the run is not complete (complete = false); finish it with "
-                f"`railquake run SCENARIO --method {f.attrs['method']} --engine "
+                f"{path}: unfinished: the run is not complete (complete = false); finish it "
+                f"with `railquake run SCENARIO --method {f.attrs['method']} --engine "
                 f"{f.attrs['engine']} --resume --out {out}`")
         if "channels" not in f:
             raise ReportError(f"{path}: not a railquake results file (no '/channels')")

@@ -10,15 +10,19 @@ engine is refused by ``--resume``.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
-import re
 import os
+import re
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from railquake.models import analysis, safety, validity
+
+from .errors import InputError
+from .outpath import file_out
 
 VERSION = "0.2.0"  # 0.2: analysis window, safety, validity
 
@@ -47,7 +51,7 @@ def without_dask(text: str) -> str:
     return "".join(out)
 
 
-class OutputError(ValueError):
+class OutputError(InputError):
     """An --out that cannot be used (a folder, not writable, held by another
     run, or a --resume file that is not ours); exit code 2."""
 
@@ -64,16 +68,9 @@ def partial_path(out: Path) -> Path:
 
 
 def check_out(out: Path) -> None:
-    """Refuse an --out that is a folder or in a folder that cannot be written."""
-    if out.is_dir():
-        raise OutputError(f"--out {out} is a folder; give a file name, e.g. {out / 'run.h5'}")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"--out {out}: cannot create the folder {out.parent}: "
-                          f"{e.strerror}") from None
-    if not os.access(out.parent, os.W_OK | os.X_OK):
-        raise OutputError(f"--out {out}: the folder {out.parent} is not writable")
+    """Refuse an --out that is not a regular file or a new path, or whose
+    partial or lock file next to it is not (master.outpath)."""
+    file_out(out, out, siblings=(".partial", ".lock"))
 
 
 class OutputLock:
@@ -86,8 +83,6 @@ class OutputLock:
         self.fd = None
 
     def __enter__(self):
-        import fcntl
-
         try:
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as e:
@@ -110,6 +105,45 @@ class OutputLock:
         os.close(self.fd)
 
 
+def lock_holder(out: Path) -> str | None:
+    """The pid in ``<out>.lock`` when a live process holds that lock (a run
+    writing ``out``); None when none does (no lock file, or one that a killed
+    run left: the kernel released its lock)."""
+    path = Path(out).with_name(Path(out).name.removesuffix(".partial") + ".lock")
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return None
+    except BlockingIOError:
+        return os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+    finally:
+        os.close(fd)
+
+
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def unreadable(path: Path, error: OSError, ours: bool = False) -> str:
+    """Why HDF5 could not open a file, as it is: in use by a live run,
+    damaged (an HDF5 file that does not open: truncated, overwritten), or
+    not an HDF5 file at all.  ``ours``: this process holds its lock."""
+    pid = None if ours else lock_holder(path)
+    if pid is not None:
+        return f"in use: railquake run (pid {pid}) is writing it"
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(HDF5_SIGNATURE))
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    if head == HDF5_SIGNATURE:
+        return f"damaged: an HDF5 file that does not open (truncated or overwritten; {first})"
+    return "not an HDF5 file, so not a railquake results file"
+
+
 def resume_source(out: Path, key: str) -> Path | None:
     """The file a --resume continues: the partial file, else --out itself
     (copied to the partial file, so --out stays untouched until the end);
@@ -122,8 +156,8 @@ def resume_source(out: Path, key: str) -> Path | None:
         with h5py.File(src, "r") as f:
             theirs = f.attrs.get("run_key")
     except OSError as e:
-        raise ResumeError(f"--resume: {src} is not a readable HDF5 results file "
-                          f"({str(e).splitlines()[0]}); rerun without --resume") from None
+        raise ResumeError(f"--resume: {src} is {unreadable(src, e, ours=True)}; rerun without "
+                          "--resume to start again") from None
     if theirs is None:
         raise ResumeError(f"--resume: {src} is not a railquake results file; rerun "
                           "without --resume")

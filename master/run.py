@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -27,6 +26,8 @@ from railquake.models.outline import Outline, outline
 
 from railquake.models.parameters import ParameterError
 
+from . import errors
+from .outpath import file_out
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
 from .scenario import Scenario, load
@@ -265,9 +266,9 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     plan = make_plan(p, method, outline(p), engine)
     check_out(out)
     with OutputLock(out):
-        prepare_engine(engine, p, log=print if progress else None)
         key = run_key(sc.text, method, engine)
-        part = resume_source(out, key) if resume else None
+        part = resume_source(out, key) if resume else None  # refused before any build
+        prepare_engine(engine, p, log=errors.say if progress else None)
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
             todo = rf.pending()
@@ -364,31 +365,18 @@ def _run_workers(rf, plan, todo, p, engine, every, bar, workers) -> None:
 
 def run_command(args) -> int:
     """``railquake run``: exit 0 done, 1 the run failed, 2 bad input, 130
-    interrupted; every failure is one line on stderr."""
+    interrupted; every failure is one line on stderr (master.errors), with
+    what the run left behind."""
     sc = load(args.scenario)
-    out = Path(args.out or f"results/{sc.name}.h5")
+    out = file_out(args.out, f"results/{sc.name}.h5", siblings=(".partial", ".lock"))
     t0 = time.perf_counter()
     try:
         if args.workers < 0:
             raise OutputError(f"--workers must be 0 (all cores) or more, got {args.workers}")
         execute(sc, args.method, args.engine, out, args.workers, args.resume,
                 progress=not args.quiet, dask=getattr(args, "dask", None))
-    except OutputError as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\nrailquake: interrupted; {_kept(out)}", file=sys.stderr)
-        return 130
-    except ParameterError:
-        raise
-    except Exception as e:  # noqa: BLE001 - every failure is one line (exit code 1)
-        if os.environ.get("RAILQUAKE_TRACEBACK"):
-            raise
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        if not isinstance(e, (FloatingPointError, RuntimeError, ValueError)):
-            msg = f"{type(e).__name__}: {msg}"
-        print(f"railquake: error: {msg}; {_kept(out)}", file=sys.stderr)
-        return 1
+    except BaseException as e:  # noqa: BLE001 - one line and the code (master.errors)
+        return errors.handle(e, after=_kept(out))
     from .summary import print_summary
 
     print_summary(out, time.perf_counter() - t0)

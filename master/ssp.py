@@ -47,6 +47,8 @@ from xml.sax.saxutils import escape
 
 from railquake.fmus import protocol
 
+from .outpath import file_out
+
 SSD_NAME = "SystemStructure.ssd"
 COMPONENTS = ("excitation", "structure", "vehicle")  # component name = unit kind
 _NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -301,7 +303,7 @@ def _write(sc, out: Path):
 
 def ssd_command(args) -> int:
     sc = _scenario(args.scenario)
-    out = Path(args.out or f"build/ssp/{sc.name}.ssp")
+    out = file_out(args.out, f"build/ssp/{sc.name}.ssp")  # master.outpath
     path, info = _write(sc, out)
     n_par = ", ".join(f"{k} {n}" for k, n in info["parameters"].items())
     print(f"{path}: {sc.name}, gravity-only run 0-{info['stop']:g} s, step {info['step']:g} s; "

@@ -20,7 +20,6 @@ import itertools
 import json
 import math
 import re
-import sys
 import time
 import tomllib
 from dataclasses import dataclass
@@ -30,6 +29,8 @@ import h5py
 
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
+from . import errors
+from .outpath import folder_out
 from .scenario import Scenario, _attach, load, to_toml
 
 MANIFEST = "sweep.json"
@@ -94,6 +95,8 @@ def _range(key: str, rhs: str, default) -> list:
         a, b, step = (float(x) for x in rhs.split(":"))
     except ValueError:
         raise ParameterError(f"{key}: range {rhs!r} must be A:B:STEP of numbers") from None
+    if not all(math.isfinite(x) for x in (a, b, step)):
+        raise ParameterError(f"{key}: range {rhs!r} needs finite numbers A:B:STEP")
     if step <= 0 or b < a:
         raise ParameterError(f"{key}: range {rhs!r} needs STEP > 0 and B >= A")
     n = int(math.floor((b - a) / step + 1e-9))
@@ -222,7 +225,7 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
 
 def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
               engine: str = "cosim", workers: int = 0, resume: bool = False,
-              progress: bool = True, log=print, dask=None) -> list[Case]:
+              progress: bool = True, log=errors.say, dask=None) -> list[Case]:
     from tqdm import tqdm
 
     from railquake.models.outline import outline
@@ -265,29 +268,16 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
 
 
 def sweep_command(args) -> int:
-    from .results import ResumeError
-
     base = load(args.scenario)
     sets = [parse_set(s) for s in args.set or []]
-    out = Path(args.out or f"results/{base.name}_sweep")
+    out = folder_out(args.out, f"results/{base.name}_sweep")
     t0 = time.perf_counter()
     try:
         run_sweep(base, sets, out, args.method, args.engine, args.workers, args.resume,
                   progress=not args.quiet, dask=args.dask)
-    except ResumeError as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\nrailquake: interrupted; {out} keeps the finished cases and batches; "
-              "continue with the same command and --resume", file=sys.stderr)
-        return 130
-    except ParameterError:
-        raise  # bad input: one line, exit code 2 (cli)
-    except (FloatingPointError, RuntimeError, ValueError) as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        print(f"railquake: {out} keeps the finished cases; continue with --resume",
-              file=sys.stderr)
-        return 1
+    except BaseException as e:  # noqa: BLE001 - one line and the code (master.errors)
+        return errors.handle(e, after=f"{out} keeps the finished cases and batches; continue "
+                                      "with the same command and --resume")
     print(f"sweep done in {time.perf_counter() - t0:.1f} s; `railquake report {out}` "
           "for the study report")
     return 0

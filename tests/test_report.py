@@ -4,7 +4,6 @@ numbers are the file's; missing, foreign and unfinished files are refused
 with exit code 2; the share of MCM samples inside the PEM envelope."""
 from __future__ import annotations
 
-from argparse import Namespace
 
 import h5py
 import numpy as np
@@ -91,7 +90,8 @@ def _mcm(m, g, t, s):
 
 
 def run_report(path, out=None) -> int:
-    return report.report_command(Namespace(results=str(path), out=out and str(out)))
+    """``railquake report`` (its errors become exit codes in the cli)."""
+    return main(["report", str(path)] + (["--out", str(out)] if out else []))
 
 
 def channel_table(text: str) -> dict:

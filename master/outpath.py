@@ -1,0 +1,102 @@
+"""What ``--out`` may be, for every command: checked before anything runs.
+
+* ``run`` and ``ssd`` write one file: ``--out`` must be a regular file (it is
+  replaced when the command has finished) or a path that does not exist yet.
+* ``report``, ``compare``, ``sweep`` and ``build-fmus`` write into a folder:
+  ``--out`` must be a folder or a path that does not exist yet.
+
+Either way its folder must exist or be creatable, and be writable.  Anything
+else (a FIFO, a device, a socket, a symlink to one of them or to nothing, a
+folder where a file is written or the reverse, an empty ``--out``) is one line
+naming the path, exit code 2 (master.errors.InputError), and the thing at the
+path is left as it was.
+"""
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+from .errors import InputError
+
+
+def _what(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _target(path: Path) -> os.stat_result | None:
+    """The stat of what ``path`` names (symlinks followed); None when there
+    is nothing; InputError for a symlink that points to nothing."""
+    try:
+        return path.stat()
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise InputError(f"--out {path} is a symlink to nothing "
+                             f"({os.readlink(path)}); remove it or give another path") \
+                from None
+        return None
+    except OSError as e:
+        raise InputError(f"--out {path}: {e.strerror}") from None
+
+
+def _parent_ready(path: Path) -> None:
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {path}: cannot create the folder {parent}: "
+                         f"{e.strerror}") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"--out {path}: the folder {parent} is not writable")
+
+
+def _given(value, default) -> Path:
+    if value is None:
+        return Path(default)
+    if not str(value).strip():
+        raise InputError("--out is empty; give a path (or leave --out out for the default "
+                         f"{default})")
+    if "\0" in str(value):
+        raise InputError("--out contains a NUL character")
+    return Path(value)
+
+
+def file_out(value, default, siblings=()) -> Path:
+    """``--out`` of a command that writes one file (``run``, ``ssd``);
+    ``siblings``: suffixes of files written next to it first (``.partial``,
+    ``.lock``), which must be regular files or absent too."""
+    path = _given(value, default)
+    for p in (path, *(path.with_name(path.name + s) for s in siblings)):
+        st = _target(p)
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            hint = f"; give a file name, e.g. {p / 'run.h5'}" if stat.S_ISDIR(st.st_mode) \
+                else "; it is left as it is"
+            name = "--out" if p == path else f"--out {path}: the file next to it"
+            raise InputError(f"{name} {p} is {_what(st.st_mode)}, not a file this command "
+                             f"writes{hint}")
+    _parent_ready(path)
+    return path
+
+
+def folder_out(value, default) -> Path:
+    """``--out`` of a command that writes into a folder (``report``,
+    ``compare``, ``sweep``, ``build-fmus``); the folder is made now."""
+    path = _given(value, default)
+    st = _target(path)
+    if st is not None and not stat.S_ISDIR(st.st_mode):
+        what = "a file" if stat.S_ISREG(st.st_mode) else _what(st.st_mode)
+        raise InputError(f"--out {path} is {what}, not a folder; give a folder (it is made "
+                         "if missing)")
+    _parent_ready(path)
+    try:
+        path.mkdir(exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {path}: cannot create the folder: {e.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise InputError(f"--out {path}: the folder is not writable")
+    return path
