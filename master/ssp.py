@@ -54,6 +54,8 @@ from .cosim import enter_initialization
 from .fmu_unit import FmuUnit
 from .scenario import Scenario, load, to_toml
 
+from .outpath import file_out
+
 SSD_NAME = "SystemStructure.ssd"
 COMPONENTS = ("excitation", "structure", "vehicle")  # component name = unit kind
 _NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -292,7 +294,7 @@ def _write(sc, out: Path):
 
 def ssd_command(args) -> int:
     sc = _scenario(args.scenario)
-    out = Path(args.out or f"build/ssp/{sc.name}.ssp")
+    out = file_out(args.out, f"build/ssp/{sc.name}.ssp")  # master.outpath
     path, info = _write(sc, out)
     n_par = ", ".join(f"{k} {n}" for k, n in info["parameters"].items())
     print(f"{path}: {sc.name}, gravity-only run 0-{info['stop']:g} s, step {info['step']:g} s; "

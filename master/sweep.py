@@ -20,7 +20,6 @@ import itertools
 import json
 import math
 import re
-import sys
 import time
 import tomllib
 from dataclasses import dataclass
@@ -32,8 +31,9 @@ from tqdm import tqdm
 from railquake.models.outline import outline
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
-from . import user_vehicle
-from .results import ResumeError, partial_path, run_key
+from . import errors, user_vehicle
+from .outpath import folder_out
+from .results import partial_path, run_key
 from .run import execute, executor_for, make_plan
 from .scenario import Scenario, load, to_toml
 
@@ -99,6 +99,8 @@ def _range(key: str, rhs: str, default) -> list:
         a, b, step = (float(x) for x in rhs.split(":"))
     except ValueError:
         raise ParameterError(f"{key}: range {rhs!r} must be A:B:STEP of numbers") from None
+    if not all(math.isfinite(x) for x in (a, b, step)):
+        raise ParameterError(f"{key}: range {rhs!r} needs finite numbers A:B:STEP")
     if step <= 0 or b < a:
         raise ParameterError(f"{key}: range {rhs!r} needs STEP > 0 and B >= A")
     n = int(math.floor((b - a) / step + 1e-9))
@@ -225,7 +227,7 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
 
 def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
               engine: str = "cosim", workers: int = 0, resume: bool = False,
-              progress: bool = True, log=print, dask=None) -> list[Case]:
+              progress: bool = True, log=errors.say, dask=None) -> list[Case]:
     """Every case of the study into ``out``, through one executor for all
     of them (its workers, or its Dask connection, kept from case to case)."""
     cases = plan_cases(base, sets)
@@ -267,25 +269,14 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
 def sweep_command(args) -> int:
     base = load(args.scenario)
     sets = [parse_set(s) for s in args.set or []]
-    out = Path(args.out or f"results/{base.name}_sweep")
+    out = folder_out(args.out, f"results/{base.name}_sweep")
     t0 = time.perf_counter()
     try:
         run_sweep(base, sets, out, args.method, args.engine, args.workers, args.resume,
                   progress=not args.quiet, dask=args.dask)
-    except ResumeError as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\nrailquake: interrupted; {out} keeps the finished cases and batches; "
-              "continue with the same command and --resume", file=sys.stderr)
-        return 130
-    except ParameterError:
-        raise  # bad input: one line, exit code 2 (cli)
-    except (FloatingPointError, RuntimeError, ValueError) as e:
-        print(f"railquake: error: {e}", file=sys.stderr)
-        print(f"railquake: {out} keeps the finished cases; continue with --resume",
-              file=sys.stderr)
-        return 1
+    except BaseException as e:  # noqa: BLE001 - one line and the code (master.errors)
+        return errors.handle(e, after=f"{out} keeps the finished cases and batches; continue "
+                                      "with the same command and --resume")
     print(f"sweep done in {time.perf_counter() - t0:.1f} s; `railquake report {out}` "
           "for the study report")
     return 0
