@@ -9,6 +9,8 @@ import argparse
 import json
 import sys
 
+from railquake.models import resonances
+
 from .scenario import ScenarioError, load
 
 
@@ -112,8 +114,11 @@ def _dispatch(args) -> int:
 
         return study_report_command(args)
     if args.command == "check":
-        load(args.scenario)
+        p = load(args.scenario).params
         print(f"{args.scenario}: ok")
+        if resonances.needed(p) and resonances.cached(p) is None:  # never builds the structure
+            print("the adaptive frequency grids will be placed when the run starts (the "
+                  "resonances they need are not in the cache yet: the run computes them once)")
         return 0
     if args.command == "modes":
         return _modes(args)

@@ -6,20 +6,15 @@ adds the train itself (monolithic solver, vehicle FMU, modes).
 """
 from __future__ import annotations
 
-import os
 from functools import cached_property
-from pathlib import Path
 
 from . import ground
+from .cache_dir import CACHE  # precomputed modal reductions (models.cache_dir)
 from .channels import StructureChannels, VehicleChannels, bridge_points, point_matrix
 from .moving_contacts import Axles, Contacts
 from .excitation import Zero
 from .track_bridge import build_structure
 from .train import build_train, car_sequence
-
-# precomputed modal reductions (keyed by a hash of the structure's matrices)
-CACHE = Path(os.environ.get("RAILQUAKE_CACHE")
-             or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "railquake")
 
 
 class StructureSystem:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import irregularity, seismic
+from .. import irregularity, resonances, seismic
 from ..parameters import TRACK_SOURCES as TRACK
 from ..parameters import GROUND_SOURCES as GROUND
 
@@ -51,11 +51,11 @@ def seismic_bins(source: str, p: dict):
     hi = 2 * np.pi * sm["f_max"]
     if pem["seismic_grid"] == "linear":
         return _bins(0.0, hi, pem["n_seismic"], "linear")
-    return adaptive_bins(_resonances(p, GROUND.index(source)), hi, pem["n_seismic"],
+    return adaptive_bins(resonances.seismic(p, GROUND.index(source)), hi, pem["n_seismic"],
                          lambda w: seismic.shape(w, sm))
 
 
-def adaptive_bins(resonances, hi: float, n: int, ground, background: float = BACKGROUND,
+def adaptive_bins(peaks, hi: float, n: int, ground, background: float = BACKGROUND,
                   even: float = EVEN):
     """n bins over 0 .. hi (rad/s) placed by the resonances (f Hz, zeta) and
     the ground spectrum ``ground(w)`` (any scale).
@@ -81,7 +81,7 @@ def adaptive_bins(resonances, hi: float, n: int, ground, background: float = BAC
     linear grid is the case rho = 1 / hi).  Widths are the weights of the
     bins' variances S width, as on the linear grid.  Without resonances:
     the linear grid."""
-    res = [(2 * np.pi * f, max(z, 1e-4)) for f, z in resonances]
+    res = [(2 * np.pi * f, max(z, 1e-4)) for f, z in peaks]
     if not res or n < 2:
         return _bins(0.0, hi, n, "linear")
     w = _table(res, hi)
@@ -101,16 +101,16 @@ def _oscillator(w, wr: float, zeta: float):
     return 1.0 / ((1 - x**2) ** 2 + (2 * zeta * x) ** 2)
 
 
-def _table(res, hi: float):
-    """Points over 0 .. hi: even, plus even in the angle arctan((w - w_r) /
-    b_r) of every resonance (b_r its half-power half-width), so the table
-    resolves a resonance however narrow."""
-    pts = [np.linspace(0.0, hi, TABLE)]
+def _table(res, hi: float, lo: float = 0.0, log: bool = False):
+    """Points over lo .. hi: even (in log w if ``log``), plus even in the
+    angle arctan((w - w_r) / b_r) of every resonance (b_r its half-power
+    half-width), so the table resolves a resonance however narrow."""
+    pts = [np.geomspace(lo, hi, TABLE) if log else np.linspace(lo, hi, TABLE)]
     for wr, z in res:
         b = z * wr
-        theta = np.linspace(np.arctan(-wr / b), np.arctan((hi - wr) / b), TABLE_RES)
+        theta = np.linspace(np.arctan((lo - wr) / b), np.arctan((hi - wr) / b), TABLE_RES)
         pts.append(wr + b * np.tan(theta))
-    return np.unique(np.clip(np.concatenate(pts), 0.0, hi))
+    return np.unique(np.clip(np.concatenate(pts), lo, hi))
 
 
 def _unit(q, w):
@@ -123,32 +123,105 @@ def _trapezoid(y, x):
     return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))])
 
 
-_RESONANCES: dict = {}
+TRACK_BACKGROUND = 0.4  # share of the adaptive track bins spread evenly in log Omega
+TRACK_BAND = 0.4  # share given to the band of the wheelset on the track
+BAND_ZETA = 0.3  # least damping ratio of that band's shape (its width)
 
 
-def _resonances(p: dict, component: int, cars: bool = True) -> list:
-    """models.modes.seismic_resonances of the scenario's system (``cars``:
-    with the cars' modes, else the structure's only), computed once per
-    process and scenario (building the system costs seconds; the modal
-    model comes from its disk cache)."""
-    import json
+def track_bins(source: str, p: dict, speed: float):
+    """Centres and widths (rad/m) of the ``pem.n_irregularity`` bins of a
+    track source over 2 pi wavenumber_min .. 2 pi wavenumber_max: log or
+    linear spacing (``pem.grid``), or adaptive (track_adaptive_bins with the
+    resonances of track_resonances and the band of the wheelset on the
+    track, mapped to Omega by the speed)."""
+    ir, pem = p["irregularity"], p["pem"]
+    lo, hi = 2 * np.pi * ir["wavenumber_min"], 2 * np.pi * ir["wavenumber_max"]
+    if pem["grid"] != "adaptive":
+        return _bins(lo, hi, pem["n_irregularity"], pem["grid"])
+    rec = resonances.record(p)
+    f, z = rec["wheel_on_track"]
+    band = (2 * np.pi * f / speed, max(z, BAND_ZETA))
+    return track_adaptive_bins(track_resonances(p, speed, rec), band, lo, hi,
+                               pem["n_irregularity"], lambda o: source_psd(source, o, p))
 
-    from ..modes import seismic_resonances
-    from ..system import System
 
-    key = json.dumps({k: v for k, v in p.items() if k not in ("pem", "mcm", "run", "cosim")},
-                     sort_keys=True, default=str)
-    if key not in _RESONANCES:
-        system = System(p)
-        _RESONANCES[key] = {c: [seismic_resonances(system, i, cars=c) for i in (0, 1)]
-                            for c in (True, False)}
-    return _RESONANCES[key][cars][component]
+def track_resonances(p: dict, speed: float, rec: dict | None = None) -> list:
+    """(Omega rad/m, zeta) of the resonances the track irregularities excite,
+    mapped to wavenumber by the speed (Omega = 2 pi f / v), inside the
+    band: the bridge's global modes (the structure modes the ground excites),
+    the cars' modes on rigid track with zeta <= 0.5 and the wheelset's
+    vertical resonance on the track (models.resonances; ``rec``: that
+    record); resonances closer than 1 % in frequency count once."""
+    rec = rec or resonances.record(p)
+    ir = p["irregularity"]
+    lo, hi = 2 * np.pi * ir["wavenumber_min"], 2 * np.pi * ir["wavenumber_max"]
+    modes = resonances.structure(p, rec) + [tuple(rec["wheel_on_track"])]
+    modes += [tuple(m) for car in rec["cars"].values() for m in car if m[1] <= 0.5]
+    out = []
+    for f, z in sorted(modes):
+        om = 2 * np.pi * f / speed
+        if lo < om < hi and not (out and om < 1.01 * out[-1][0]):
+            out.append((om, z))
+    return out
+
+
+def track_adaptive_bins(peaks, band, lo: float, hi: float, n: int, psd,
+                        background: float = TRACK_BACKGROUND, band_share: float = TRACK_BAND):
+    """n bins over lo .. hi (rad/m) placed by the resonances ``peaks``
+    (Omega_r rad/m, zeta), the band of the wheelset on the track ``band``
+    (Omega_b, zeta_b) and the irregularity spectrum ``psd(Omega)`` (any
+    scale), in the variable u = ln Omega.
+
+    The bins are equal shares of the density (per unit u)
+
+        rho(u) = background / (ln hi - ln lo) + band_share q_b / |q_b|
+                 + (1 - background - band_share) / N sum_r q_r(u) / |q_r|,
+        q_r = Omega S(Omega) x^4 D_r(x),  x = Omega / Omega_r,
+
+    D_r = 1 / ((1 - x^2)^2 + (2 zeta_r x)^2) as in adaptive_bins: x^4 D_r is
+    the gain of a resonant response that grows as w^2 below the resonance
+    (an acceleration, a force) and Omega S the input's variance per unit u,
+    so q_r is the shape of that response's variance density, and every
+    resonance gets an equal share of the resonant part.  q_b is the same
+    shape for the wheelset on the track with the damping ratio zeta_b: the
+    wheel-rail forces and what they excite in the bridge (its accelerations
+    take them through the structure's dense modes above 25 Hz, whose
+    response ripples with the axles' interference), given a share of its
+    own because that band carries most of the bridge's variance and needs
+    many bins.  The background is the log grid (even in u): responses that
+    follow the spectrum (quasi-static, long waves) and what the list
+    misses.  As in adaptive_bins the bins are even in the stretched
+    variable F(u) (midpoint rule: centre u_j = F^-1((j + 1/2) / n), weight
+    1 / (n rho(u_j)) in u, so dOmega_j = Omega_j / (n rho(u_j))).  The
+    choices are in docs/assumptions.md (A19)."""
+    res = [(om, max(z, 1e-4)) for om, z in peaks if lo < om < hi]
+    if n < 2:
+        return _bins(lo, hi, n, "log")
+    inside = lo < band[0] < hi
+    om = _table(res + ([band] if inside else []), hi, lo, log=True)
+    u = np.log(om)
+    S = psd(om)
+    shape = lambda r, z: _unit(om * S * (om / r) ** 4 * _oscillator(om, r, z), u)  # noqa: E731
+    rest = 1.0 - background
+    rho = background * _unit(np.ones_like(u), u)
+    if inside:
+        rho = rho + band_share * shape(*band)
+        rest -= band_share
+    if res:
+        rho = rho + rest / len(res) * sum(shape(r, z) for r, z in res)
+    else:
+        rho = rho + rest * _unit(np.ones_like(u), u)
+    cdf = _trapezoid(rho, u)
+    uc = np.interp((np.arange(n) + 0.5) / n * cdf[-1], cdf, u)
+    k = np.exp(uc)
+    return k, k * cdf[-1] / (n * np.interp(uc, u, rho))
 
 
 def structure_resonances(p: dict) -> list:
     """(f Hz, zeta) of the structure modes lateral or vertical ground motion
-    excites (models.modes.seismic_resonances without the cars)."""
-    return sorted(set(_resonances(p, 0, cars=False) + _resonances(p, 1, cars=False)))
+    excites (models.modes.seismic_resonances without the cars; from the
+    resonance record, models.resonances)."""
+    return resonances.structure(p)
 
 
 def source_psd(source: str, k, p: dict) -> np.ndarray:
@@ -166,12 +239,10 @@ def enabled_sources(p: dict) -> tuple:
 
 def grids(p: dict, speed: float) -> dict:
     """Independent-source grids: track in Omega (log or linear), ground in w."""
-    ir, pem = p["irregularity"], p["pem"]
     out = {}
     for s in enabled_sources(p):
         if s in TRACK:
-            k, dk = _bins(2 * np.pi * ir["wavenumber_min"], 2 * np.pi * ir["wavenumber_max"],
-                          pem["n_irregularity"], pem["grid"])
+            k, dk = track_bins(s, p, speed)
             out[s] = Grid(s, k, dk, source_psd(s, k, p), k * speed)
         else:
             k, dk = seismic_bins(s, p)
