@@ -303,6 +303,15 @@ class ResultsFile:
                 s["max_estimate"] = float(g.attrs["max_estimate"])
             if "mcm" in f and name in f["mcm"]:
                 s["mcm_max"] = float(f["mcm"][name]["max"][:].max())
+        plan = self.plan
+        if plan.n_pairs:  # the irregularity grids' estimated error (models.validity)
+            m = plan.window.mask(plan.time)
+            cbar = np.stack([f["raw/pem_contrib"][c][:, m].mean(axis=1)
+                             for c in range(len(plan.names))])
+            bins = {src: (w, dw, cbar[:, rows]) for src, (rows, w, dw) in plan.pem_bins.items()}
+            for name, e in zip(plan.names, validity.grid_errors(bins)):
+                if e is not None and name in stats:
+                    stats[name].update(grid_error=e[0], grid_error_source=e[1])
         notes = validity.check(self.plan.params, f.attrs["engine"], stats)
         f.attrs["valid"] = not notes
         f.attrs.create("validity", np.array(notes, dtype=h5py.string_dtype()))

@@ -304,8 +304,11 @@ DEFAULTS: dict[str, dict[str, Param]] = {
                        hi=5000),
         "combine": P("independent", "-", "independent sources or the paper's Eq. 28 sum",
                      "docs/architecture.md, PEM", choices=("independent", "paper")),
-        "grid": P("log", "-", "irregularity grid spacing in Omega: log or linear",
-                  "A19", choices=("log", "linear")),
+        "grid": P("adaptive", "-", "irregularity bins in Omega: placed by the resonances "
+                  "the track excites (the bridge's modes, the cars' modes on rigid track, "
+                  "the wheelset on the track, mapped by the speed) plus a log background "
+                  "(adaptive), or log or linear spacing", "A19",
+                  choices=("adaptive", "log", "linear")),
         "seismic_grid": P("linear", "-", "seismic frequency bins: evenly spaced over "
                           "0 .. f_max, or placed by the response of the modes the ground "
                           "excites plus a background (half the ground PSD, half even)", "A25",

@@ -24,12 +24,34 @@ words a user understands; stored as the root attributes ``valid`` and
   rigid track are not checked: their 0.4 Hz sway modes are narrower than
   the 200 bins that are converged (docs/verification.md), so they carry
   little of the response.
+* **Irregularity frequency grid.** Fired by the estimated error of a
+  channel's variance, not by the bins' widths: the PEM variance of a
+  source is a midpoint sum over its bins, which are even in some variable
+  (Omega, ln Omega, or the adaptive grid's stretched variable), so the
+  window-mean contributions c_j are the integrand's values at even
+  spacing.  The sums over every other bin, 2 sum c_2i and 2 sum c_2i+1,
+  are two staggered rules of twice the spacing: where the integrand is
+  resolved they agree with the whole sum; where it is not (a peak between
+  bins, the ripple of the axles' interference in the bridge's response)
+  one samples it high and the other low.  Half their difference (less the
+  bias of their offset where the integrand slopes across the band,
+  grid_error) is taken as the error of the whole sum: in the unresolved
+  regime halving the spacing does not cut the error by the midpoint rule's
+  factor 4 (GRID_ERROR_FACTOR).  A channel whose estimated error is above
+  GRID_TOLERANCE of its window-mean variance (all sources) gets the note,
+  with the source and the size; checked against a converged run in
+  docs/verification.md.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .excitation.grids import common_time_grid, structure_resonances
+from .parameters import GROUND_SOURCES, TRACK_SOURCES
+
 STEPS_PER_PERIOD = 10
+GRID_TOLERANCE = 0.02  # estimated error of a channel's variance that gets a note
+GRID_ERROR_FACTOR = 0.2  # error of the whole sum / its half sums' half difference (calibrated)
 
 
 def excitation_top_hz(p: dict) -> list:
@@ -63,9 +85,6 @@ def resolution(p: dict, engine: str) -> list:
 def seismic_grid(p: dict) -> list:
     """A linear ground-motion grid coarser than a structure mode's
     half-power bandwidth (the paper's combined form: its common grid)."""
-    from .excitation.grids import common_time_grid, structure_resonances
-    from .parameters import GROUND_SOURCES
-
     pem, sm = p["pem"], p["seismic"]
     if (not sm["enabled"] or not set(pem["sources"]) & set(GROUND_SOURCES)
             or (pem["combine"] != "paper" and pem["seismic_grid"] != "linear")):
@@ -90,6 +109,65 @@ def seismic_grid(p: dict) -> list:
             f"{int(np.ceil(band / bw))} or {other}"]
 
 
+def grid_error(contrib: np.ndarray) -> np.ndarray:
+    """Estimated error of the sum over the last axis of ``contrib`` (the
+    window-mean variance contributions of one source's bins, in bin order,
+    the bins even in their grid's variable): GRID_ERROR_FACTOR |D| with
+    D = 2 sum c_2i - 2 sum c_2i+1 + (c_last - c_0) n / (n - 1), the
+    difference of the two staggered half sums less the bias of their offset
+    for an integrand that slopes across the band (D = 0 for an integrand
+    linear in the grid's variable; an odd last bin is left out)."""
+    c = np.asarray(contrib, float)
+    n = c.shape[-1] - c.shape[-1] % 2
+    if n < 4:
+        return np.abs(c).sum(axis=-1)  # too few bins to tell: all of it is in doubt
+    c = c[..., :n]
+    d = (2 * c[..., 0::2].sum(axis=-1) - 2 * c[..., 1::2].sum(axis=-1)
+         + (c[..., -1] - c[..., 0]) * n / (n - 1))
+    return GRID_ERROR_FACTOR * np.abs(d)
+
+
+def grid_errors(sources: dict) -> list:
+    """Per channel: (estimated relative error of its window-mean variance,
+    the track source most of it comes from), or None where it has no
+    variance; [] without track sources.  sources: source -> (w rad/s, dw
+    rad/s, window-mean contributions (n_channels, n_bins)), every PEM source
+    of the run (the others count in the variance)."""
+    track = {s: v for s, v in sources.items() if s in TRACK_SOURCES}
+    if not track:
+        return []
+    total = sum(np.asarray(c, float).sum(axis=-1) for _, _, c in sources.values())
+    err = {s: grid_error(c) for s, (_, _, c) in track.items()}
+    est = sum(err.values())
+    out = []
+    for i in range(len(total)):
+        if total[i] <= 0:
+            out.append(None)
+            continue
+        worst = max(err, key=lambda s: err[s][i])
+        out.append((float(est[i] / total[i]), worst))
+    return out
+
+
+def irregularity_grid(p: dict, stats: dict) -> list:
+    """A channel whose variance's estimated grid error (stats[name]
+    ["grid_error"], relative, from grid_errors) is above GRID_TOLERANCE."""
+    bad = sorted(((s["grid_error"], name, s.get("grid_error_source", ""))
+                  for name, s in stats.items()
+                  if s.get("grid_error", 0.0) > GRID_TOLERANCE), reverse=True)
+    if not bad:
+        return []
+    e, name, src = bad[0]
+    pem = p["pem"]
+    more = f" (and {len(bad) - 1} more channels above {100 * GRID_TOLERANCE:g} %)" \
+        if len(bad) > 1 else ""
+    better = ' or pem.grid = "adaptive"' if pem["grid"] != "adaptive" else ""
+    return [f"irregularity grid too coarse: the variance of {name} may be off by about "
+            f"{100 * e:.2g} % (estimated from its {src} bins; pem.n_irregularity = "
+            f"{pem['n_irregularity']}, pem.grid = \"{pem['grid']}\"){more}: raise "
+            f"pem.n_irregularity{better}"]
+
+
 def unloading(stats: dict) -> list:
     """stats: channel -> {"max_estimate": ..., "mcm_max": ...} (either may be
     missing) for the wheel-load decrement channels."""
@@ -111,4 +189,5 @@ def unloading(stats: dict) -> list:
 
 def check(p: dict, engine: str, stats: dict) -> list:
     """All notes (empty: nothing contradicts the model's assumptions)."""
-    return resolution(p, engine) + seismic_grid(p) + unloading(stats)
+    return (resolution(p, engine) + seismic_grid(p) + irregularity_grid(p, stats)
+            + unloading(stats))

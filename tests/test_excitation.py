@@ -24,6 +24,15 @@ from railquake.models import excitation, irregularity, seismic
 from railquake.models.parameters import GROUND_SOURCES, SOURCES, TRACK_SOURCES, defaults
 
 SPEED = 300 / 3.6
+
+
+def log_defaults() -> dict:
+    """The paper's parameters on the log irregularity grid, whose documented
+    rule own_grid rebuilds (the adaptive default: tests/test_irregularity_grid.py)."""
+    p = defaults()
+    p["pem"]["grid"] = "log"
+    return p
+
 G = 9.81  # m/s^2, the g of DBGA (models/parameters.py: G)
 
 PUBLISHED = {"low": dict(A_v=4.032e-7, A_a=2.119e-7, A_g=5.32e-8),
@@ -119,7 +128,7 @@ def test_modulation_values():
 def test_grid_variance_against_integral(source):
     """Sum S dk over the PEM bins against the continuous integral over the same
     range (quad) and against the bins built here from the documented rule."""
-    p = defaults()
+    p = log_defaults()
     g = excitation.grids(p, SPEED)[source]
     k, dk, lo, hi = own_grid(source, p)
     np.testing.assert_allclose(g.k, k, rtol=1e-12)
@@ -144,7 +153,7 @@ def test_pem_pseudo_excitation_variance_is_exact():
     pseudo-excitation values equals sum_j S_j dk_j (one-sided), at any
     position and (inside the strong phase) any time; every bin has exactly one
     real and one imaginary lane."""
-    p = defaults()
+    p = log_defaults()
     lanes, bins = excitation.pem_plan(p, SPEED)
     exc = excitation.pem_excitation(lanes, p, SPEED)
     src = np.array([ln.source for ln in lanes])
@@ -173,7 +182,7 @@ def test_pem_pseudo_excitation_variance_is_exact():
 def test_pem_derivatives_follow_the_moving_axle():
     """dr, ddr of a track pseudo-excitation are the time derivatives of r
     seen by an axle moving at speed v (central differences)."""
-    p = defaults()
+    p = log_defaults()
     lanes, _ = excitation.pem_plan(p, SPEED)
     lanes = [ln for ln in lanes if ln.source in ("vertical", "gauge") and ln.j % 40 == 7]
     exc = excitation.pem_excitation(lanes, p, SPEED)
@@ -207,7 +216,7 @@ N_SAMPLES = 3000
 
 @pytest.fixture(scope="module")
 def samples():
-    p = defaults()
+    p = log_defaults()
     return p, excitation.sample_excitation(np.arange(N_SAMPLES), p, SPEED)
 
 
@@ -276,7 +285,7 @@ def test_sample_derivatives_follow_the_moving_axle(samples):
 
 
 def test_sample_reproducible_whatever_the_batch():
-    p = defaults()
+    p = log_defaults()
     full = excitation.sample_excitation(np.arange(10), p, SPEED)
     part = excitation.sample_excitation([7, 3], p, SPEED)
     one = excitation.sample_excitation([3], p, SPEED)
@@ -287,13 +296,13 @@ def test_sample_reproducible_whatever_the_batch():
         # and different samples differ
         assert not np.allclose(full.Z[s][:, 0], full.Z[s][:, 1])
     # a sample does not depend on which processes are switched on
-    ground_only = from_dict({"irregularity": {"enabled": False}}).params
+    ground_only = from_dict({"irregularity": {"enabled": False}, "pem": {"grid": "log"}}).params
     g = excitation.sample_excitation([3], ground_only, SPEED)
     assert set(g.Z) == set(GROUND_SOURCES)
     for s in GROUND_SOURCES:
         np.testing.assert_array_equal(g.Z[s][:, 0], full.Z[s][:, 3])
     # another seed gives another sample
-    other = from_dict({"mcm": {"seed": 1}}).params
+    other = from_dict({"mcm": {"seed": 1}, "pem": {"grid": "log"}}).params
     o = excitation.sample_excitation([3], other, SPEED)
     assert not np.allclose(o.Z["vertical"][:, 0], full.Z["vertical"][:, 3])
 
@@ -301,7 +310,7 @@ def test_sample_reproducible_whatever_the_batch():
 def test_lane_set_and_its_integer_table_describe_the_same_excitation():
     """The master keeps lanes as objects; at the FMU boundary they become the
     excitation unit's integer table.  Both give the same values."""
-    p = from_dict({"pem": {"n_irregularity": 3, "n_seismic": 3},
+    p = from_dict({"pem": {"n_irregularity": 3, "n_seismic": 3, "grid": "log"},
                    "mcm": {"n_samples": 4}}).params
     v = p["train"]["speed_kmh"] / 3.6
     pem, _ = excitation.pem_plan(p, v)
@@ -324,7 +333,8 @@ def test_the_sources_a_lane_does_not_excite_are_exactly_zero(combine):
     silent is 0.0 at every instant tried, in value and derivatives, and
     with independent sources every one it calls excited is non-zero at some
     instant."""
-    p = from_dict({"pem": {"n_irregularity": 3, "n_seismic": 3, "combine": combine},
+    p = from_dict({"pem": {"n_irregularity": 3, "n_seismic": 3, "combine": combine,
+                           "grid": "log"},
                    "mcm": {"n_samples": 4}}).params
     v = p["train"]["speed_kmh"] / 3.6
     pem, _ = excitation.pem_plan(p, v)

@@ -24,7 +24,8 @@ def scenario(changes: dict) -> Scenario:
 
 @pytest.fixture(scope="module")
 def pem_mcm(tmp_path_factory):
-    sc = scenario({("mcm", "n_samples"): N_MCM, ("run", "lanes"): 128})
+    sc = scenario({("mcm", "n_samples"): N_MCM, ("run", "lanes"): 128,
+                   ("pem", "n_irregularity"): 16, ("pem", "grid"): "log"})
     out = tmp_path_factory.mktemp("runs") / "quick_all.h5"
     execute(sc, "all", "monolithic", out, workers=2, progress=False)
     return out

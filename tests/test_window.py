@@ -23,6 +23,7 @@ CARBODY = [f"{car}_carbody_{d}_acc" for car in ("motor", "trailer")
 def irregularity_only(tmp_path_factory):
     p = load(ROOT / "scenarios" / "quick.toml").params
     p["seismic"]["enabled"] = False
+    p["pem"].update(n_irregularity=16, grid="log")  # the transient, not the grid
     p["run"]["lanes"] = 130  # one batch: the mean lane and 64 pseudo-excitation pairs
     out = tmp_path_factory.mktemp("window") / "irr.h5"
     execute(Scenario(None, to_toml(p), p), "pem", "monolithic", out, workers=1,
