@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from railquake.models import resonances
+
 from . import errors
 from .errors import InputError  # noqa: F401 - raised by the commands (exit code 2)
 from .scenario import load
@@ -158,6 +160,10 @@ def _check(args) -> int:
 
         attached(sc)
     print(f"{args.scenario}: ok")
+    if resonances.needed(sc.params) and resonances.cached(sc.params) is None:
+        # check never builds the structure (the run computes the record once)
+        print("the adaptive frequency grids will be placed when the run starts (the "
+              "resonances they need are not in the cache yet: the run computes them once)")
     return 0
 
 
