@@ -26,6 +26,12 @@ batch-steps one batch of 201 lanes of the paper case's independent PEM plan
             through the FMUs and the monolithic engine: milliseconds per
             communication step (200 steps after 20), their ratio and the
             values crossing per step.
+user-vehicle  the quick PEM end to end by every vehicle path (the FMUs built
+            before the clock starts): the built-in batched unit, a C vehicle
+            FMU one instance per lane (tests/data/user_vehicle/c_vehicle.py)
+            and the built-in vehicle as a one-lane Python FMU one instance per
+            lane, the built-in path again last; wall and CPU times (of all
+            processes) and their ratios to the built-in path's mean.
 steps       the monolithic engine's cost per step, quick and paper: the
             lane-independent work (ms per step) and the work per lane (us per
             lane and step), from the stepping loop timed at 1 and at N lanes
@@ -428,10 +434,47 @@ def part_mono(path="scenarios/quick.toml", n_lanes=40):
            cpu_s=time.process_time() - c0, peak_mb=peak_mb())
 
 
+def part_user_vehicle(path="scenarios/quick.toml"):
+    import importlib.util  # the test data's C vehicle generator, only for this part
+    import tempfile
+
+    from railquake.fmus.build import build_unit
+    from railquake.master.run import prepare_engine
+
+    spec = importlib.util.spec_from_file_location(
+        "c_vehicle", ROOT / "tests" / "data" / "user_vehicle" / "c_vehicle.py")
+    c_vehicle = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(c_vehicle)
+    p = params(path)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_user_vehicle_"))
+    fmus = {"C vehicle FMU": c_vehicle.build(p, tmp),
+            "one-lane Python vehicle FMU": build_unit("vehicle", to_toml(p), 1, None,
+                                                      p["train"]["vehicle_model"])}
+    cases = [("built-in batched", "")] + list(fmus.items()) + [("built-in batched", "")]
+    def cpu() -> float:  # this process and its finished workers (the pool's)
+        return sum(r.ru_utime + r.ru_stime for r in (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+    walls, cpus = [], []
+    for label, fmu in cases:
+        sc = scenario(path, cosim__vehicle_fmu=str(fmu))
+        prepare_engine("cosim", sc.params)  # the structure and excitation FMUs of its text
+        c0 = cpu()
+        walls.append(run_end_to_end(f"quick PEM, {label}", sc)["wall_s"])
+        cpus.append(cpu() - c0)
+        report(f"quick PEM, {label}", cpu_s=cpus[-1])
+    for what, xs in (("wall", walls), ("CPU time", cpus)):
+        ref = (xs[0] + xs[-1]) / 2
+        report(f"quick PEM vehicle paths, {what} over the built-in batched path's mean",
+               **{label: x / ref for (label, _), x in zip(cases[1:-1], xs[1:-1])},
+               built_in_spread=abs(xs[-1] - xs[0]) / ref)
+
+
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
          "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
-         "marshal": part_marshal}
+         "marshal": part_marshal, "user-vehicle": part_user_vehicle}
 
 
 def main() -> None:
