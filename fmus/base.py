@@ -1,9 +1,13 @@
 """A vectorized pythonfmu slave: every variable lives in a numpy array indexed
 by value reference, so get/set never loop over variables in Python.
 
-pythonfmu 0.7's C++ wrapper calls ``get_real(vrs: list) -> list`` and
-``set_real(vrs, values)`` (likewise for Integer and String); the overrides
-below are one numpy gather/scatter each (get_real must return a real list).
+Our compiled FMI layer (fmus.native) calls ``get_real_into(vr, out)`` and
+``set_real_from(vr, values)`` (likewise for Integer) with buffers over the
+caller's arrays: one numpy gather/scatter each, no Python object per value.
+pythonfmu 0.7's stock binary, the fallback, calls ``get_real(vrs: list) ->
+list`` and ``set_real(vrs, values)`` (likewise for Integer and String), the
+same gather/scatter behind a list conversion.  A serialized FMU state is
+data (JSON and .npz, ``state_to_bytes``), never a pickle.
 The ScalarVariable objects pythonfmu needs for the modelDescription are only
 created when the FMU is built (``to_xml``), so instantiating a unit with tens
 of thousands of variables costs no per-variable Python either.  ``to_xml``
@@ -48,6 +52,13 @@ class Var:
         self.name, self.kind, self.causality = name, kind, causality
         self.variability, self.initial, self.unit = variability, initial, unit
         self.start, self.description = start, description
+
+
+class SlaveError(RuntimeError):
+    """An error of the unit's model, already logged (``fmi_logged``: our
+    FMI layer does not log it a second time)."""
+
+    fmi_logged = True
 
 
 class VectorSlave(Fmi2Slave):
@@ -163,16 +174,41 @@ class VectorSlave(Fmi2Slave):
         self._nr, self._ni = len(self._r), len(self._i)
         is_ = lambda kind, c: np.array([v.causality == c for v in self._decl[kind]], dtype=bool)
         self._input_r = is_("real", C.input)
+        self._inputs_upto = np.concatenate([[0], np.cumsum(self._input_r)])
         self._param = {k: is_(k, C.parameter) for k in ("real", "int", "str")}
 
     def idx(self, name: str) -> int:
         return self._index[name][1]
 
     # ---------------------------------------------------------------- get/set
+    # Our compiled FMI layer (fmus.native) calls the *_into / *_from methods
+    # with the value references (64-bit integers) and the values as buffers
+    # over the caller's arrays, valid during the call only: nothing here
+    # keeps them.  pythonfmu's stock binary calls the list methods below.
+    def get_real_into(self, vr, out) -> None:
+        v = np.frombuffer(vr, dtype=np.intp)
+        self._refresh(v)
+        np.frombuffer(out, dtype=np.float64)[...] = self._r[v]
+
+    def set_real_from(self, vr, values) -> None:
+        self._set_real(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.float64))
+
+    def get_integer_into(self, vr, out) -> None:
+        o = np.frombuffer(out, dtype=np.int32)
+        o[...] = self._i[self._int_index(np.frombuffer(vr, dtype=np.intp))]
+
+    def set_integer_from(self, vr, values) -> None:
+        self._set_integer(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.int32))
+
     def get_real(self, vrs):
         v = np.asarray(vrs, dtype=np.intp)
+        self._refresh(v)
+        return self._r[v].tolist()
+
+    def _refresh(self, v) -> None:
+        """Compute the stale output groups the references ``v`` read."""
         self._rebuild_if_needed()
-        if self._dirty and self._phase in ("initialization", "running"):
+        if self._dirty and self._phase in ("initialization", "running") and len(v):
             lo, hi = v.min(), v.max() + 1
             # in declaration order, each group at most once: a group brought
             # up to date by another (compute_group) is not computed again (in
@@ -182,7 +218,6 @@ class VectorSlave(Fmi2Slave):
                 if g in self._dirty and g[0] < hi and lo < g[1]:
                     self._dirty.discard(g)
                     g[2]()
-        return self._r[v].tolist()
 
     def _changed(self) -> None:
         self._dirty = set(self._groups)
@@ -196,17 +231,43 @@ class VectorSlave(Fmi2Slave):
                 compute()
 
     def set_real(self, vrs, values):
-        v = np.asarray(vrs, dtype=np.intp)
-        self._r[v] = values
-        if self._input_r[v].any():
+        self._set_real(np.asarray(vrs, dtype=np.intp), values)
+
+    def _set_real(self, v, values) -> None:
+        self._r[v] = values  # an unknown reference raises IndexError
+        if self._sets_input(v):
             self.inputs_set = self.inputs_fresh = True
         self._set_parameters("real", v)
 
+    def _sets_input(self, v) -> bool:
+        """Whether the Real references ``v`` (valid ones) include an input:
+        from the count of inputs up to each reference where ``v`` spans only
+        inputs or none (the master's sets), else by looking at each."""
+        if not len(v):
+            return False
+        lo, hi = int(v.min()), int(v.max())
+        inputs = self._inputs_upto[hi + 1] - self._inputs_upto[lo]
+        if inputs == 0:
+            return False
+        if inputs == hi + 1 - lo:
+            return True
+        return bool(np.take(self._input_r, v, mode="clip").any())
+
+    def _int_index(self, vrs) -> np.ndarray:
+        """Positions in the Integer array of value references ``vrs``."""
+        v = np.asarray(vrs, dtype=np.intp) - self._nr
+        if len(v) and (v.min() < 0 or v.max() >= self._ni):
+            raise IndexError("a value reference that is not an Integer variable")
+        return v
+
     def get_integer(self, vrs):
-        return self._i[np.asarray(vrs, dtype=int) - self._nr].tolist()
+        return self._i[self._int_index(vrs)].tolist()
 
     def set_integer(self, vrs, values):
-        v = np.asarray(vrs, dtype=np.intp) - self._nr
+        self._set_integer(vrs, values)
+
+    def _set_integer(self, vrs, values) -> None:
+        v = self._int_index(vrs)
         self._i[v] = values
         self._set_parameters("int", v)
 
@@ -265,7 +326,7 @@ class VectorSlave(Fmi2Slave):
         except Exception as e:  # noqa: BLE001 - the FMI boundary
             msg = f"{self.__class__.__name__}: {type(e).__name__}: {e}"
             self.log(msg, Fmi2Status.error)
-            raise RuntimeError(msg) from e
+            raise SlaveError(msg) from e
 
     # hooks
     def build(self):

@@ -7,9 +7,15 @@ modal structure and one lane) the structure's modal reduction for that
 scenario, so that instantiating it on a fresh machine takes seconds, not the
 minutes of an eigen-solve.
 
+Each carries our compiled FMI layer (fmus.native: values cross by buffer)
+in place of pythonfmu's stock binary, or the stock binary where no compiler
+is (one line says so); ``railquake_fmu.json`` records which (``fmi_layer``,
+read back by ``fmu_layer``).
+
 Built FMUs are kept in a cache (``~/.cache/railquake/fmus``, or
 ``$RAILQUAKE_CACHE/fmus``) under a key of the source code, the resolved
-scenario, the lane count and the variant, so a stale FMU is never reused and
+scenario, the lane count, the variant and the FMI layer (its C source,
+compiler and Python ABI), so a stale FMU is never reused and
 ``railquake run`` and ``railquake build-fmus`` share them; processes that
 need the same unit at once build it once (a lock file beside it).  ``railquake
 build-fmus`` (master.build_fmus) copies them out.
@@ -25,6 +31,7 @@ import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from . import native
 from .base import CONFIG, reference_whitespace
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,10 +61,28 @@ def unit_name(kind: str, variant: str = "ice3_23dof") -> str:
     return name if kind != "vehicle" or variant == "ice3_23dof" else f"{name}_{variant}"
 
 
-def unit_path(kind: str, scenario_text: str, lanes: int, out_dir, variant: str) -> Path:
+def fmi_layer(log=None) -> native.Layer:
+    """The FMI layer units built now carry (compiled into the cache if
+    needed; the stock binary with a one-line notice where it cannot be)."""
+    return native.layer(fmu_cache().parent, log)
+
+
+def fmu_layer(fmu) -> str:
+    """The FMI layer an FMU carries, as its railquake_fmu.json records it."""
+    with zipfile.ZipFile(fmu) as z:
+        try:
+            cfg = json.loads(z.read(f"resources/{CONFIG}"))
+        except KeyError:
+            return "unknown"
+    return cfg.get("fmi_layer", native.STOCK)
+
+
+def unit_path(kind: str, scenario_text: str, lanes: int, out_dir, variant: str,
+              layer: native.Layer | None = None) -> Path:
     """Where the cache keeps the unit: a folder per key."""
-    cfg = json.dumps({"lanes": lanes, "scenario": scenario_text, "variant": variant},
-                     sort_keys=True)
+    layer = layer or fmi_layer()
+    cfg = json.dumps({"lanes": lanes, "scenario": scenario_text, "variant": variant,
+                      "fmi_layer": layer.label}, sort_keys=True)
     key = hashlib.sha256((source_hash() + cfg).encode()).hexdigest()[:12]
     return Path(out_dir) / f"{kind}-{variant if kind == 'vehicle' else 'std'}-L{lanes}-{key}" \
         / f"{unit_name(kind, variant)}.fmu"
@@ -67,7 +92,8 @@ def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir=None,
                variant: str = "ice3_23dof", log=None) -> Path:
     """Path of the FMU of ``kind`` in the cache ``out_dir`` (default
     fmu_cache()), built now if missing, stale or damaged."""
-    dest = unit_path(kind, scenario_text, lanes, out_dir or fmu_cache(), variant)
+    layer = fmi_layer(log)
+    dest = unit_path(kind, scenario_text, lanes, out_dir or fmu_cache(), variant, layer)
     if dest.exists() and check_fmu(dest) is None:
         return dest
     with _one_builder(dest):  # another process may be building it: wait, then look again
@@ -80,7 +106,7 @@ def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir=None,
             dest.unlink()
         elif log:
             log(f"building {dest.name} ({lanes} lane{'s' if lanes > 1 else ''})")
-        _build(kind, scenario_text, lanes, variant, dest, log)
+        _build(kind, scenario_text, lanes, variant, dest, log, layer)
     return dest
 
 
@@ -103,25 +129,31 @@ def _one_builder(dest: Path):
         os.close(fd)
 
 
-def _build(kind: str, scenario_text: str, lanes: int, variant: str, dest: Path, log) -> None:
-    """Build the unit with pythonfmu and put it at ``dest`` atomically."""
+def _build(kind: str, scenario_text: str, lanes: int, variant: str, dest: Path, log,
+           layer: native.Layer) -> None:
+    """Build the unit with pythonfmu, with our FMI layer in place of its
+    binary, and put it at ``dest`` atomically."""
     from pythonfmu import FmuBuilder
 
     script = ROOT / "fmus" / "units" / UNITS[kind][0]
     with tempfile.TemporaryDirectory(prefix="railquake_fmu_") as tmp:
         cfg = Path(tmp) / CONFIG
         cfg.write_text(json.dumps({"lanes": lanes, "scenario": scenario_text,
-                                   "variant": variant}))
+                                   "variant": variant, "fmi_layer": layer.label,
+                                   "python": layer.python}))
+        # the class our layer instantiates (pythonfmu writes slavemodule.txt)
+        cls = Path(tmp) / "slaveclass.txt"
+        cls.write_text(UNITS[kind][1] + "\n")
         # a plain unit (one lane, for other tools) carries the modal reduction;
         # the master's lane units find it in the cache (master.run.prepare_engine)
         extra = _reduced_structure(scenario_text, log) if kind == "structure" \
             and lanes == 1 else []
         built = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out",
-                                     project_files=[_bundle(Path(tmp)), cfg, *extra],
+                                     project_files=[_bundle(Path(tmp)), cfg, cls, *extra],
                                      canGetAndSetFMUstate=True, canSerializeFMUstate=True,
                                      needsExecutionTool=True)
         part = dest.with_name(dest.name + f".{Path(tmp).name}.part")
-        _finish(Path(built), part)
+        _finish(Path(built), part, layer)
         _digest_path(dest).write_text(_digest(part) + "\n")
         part.replace(dest)  # atomic: a reader sees no file or a whole one
 
@@ -185,14 +217,19 @@ def _bundle(tmp: Path) -> Path:
     return pkg
 
 
-def _finish(built: Path, out: Path) -> None:
+def _finish(built: Path, out: Path, layer: native.Layer) -> None:
     """Copy the FMU pythonfmu built, with the whitespace of string start
-    values in its modelDescription as character references (fmus.base)."""
+    values in its modelDescription as character references (fmus.base) and
+    our compiled layer as its binary for this platform."""
+    ours = f"binaries/{native.platform_dir()}/"
     with zipfile.ZipFile(built) as src, zipfile.ZipFile(out, "w") as dst:
         for info in src.infolist():
             data = src.read(info)
             if info.filename == "modelDescription.xml":
                 data = reference_whitespace(data.decode("utf-8")).encode("utf-8")
+            elif layer.library is not None and info.filename.startswith(ours) \
+                    and info.filename.endswith(".so"):
+                data = layer.library.read_bytes()
             dst.writestr(info, data, compress_type=info.compress_type)
 
 

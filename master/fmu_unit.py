@@ -3,6 +3,7 @@ fmi2GetReal / fmi2SetReal on preallocated arrays, names resolved once."""
 from __future__ import annotations
 
 import ctypes
+import itertools
 import shutil
 import weakref
 import zipfile
@@ -25,6 +26,19 @@ _P_R = ctypes.POINTER(fmi2Real)
 # the cost per value does not depend on the length; docs/performance.md,
 # "Values per call"), so a block goes in slices.
 CHUNK = 8192
+
+
+_MESSAGES: dict = {}  # a unit's componentEnvironment -> its list of messages
+_TOKENS = itertools.count(1)
+
+
+def _log(env, _name, _status, _category, message) -> None:
+    messages = _MESSAGES.get(env)
+    if messages is not None:
+        messages.append(message.decode("utf-8", "replace"))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_log)
 
 
 class UnitError(RuntimeError):
@@ -119,19 +133,26 @@ class FmuUnit:
                                  modelIdentifier=self.file.ident, instanceName=instance)
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=False)
             self.fmu.setupExperiment(startTime=0.0)
+            # the library's functions themselves (fmpy set their C types): a
+            # status back, without fmpy's Python wrapper around every call
+            self._get_real, self._set_real = self.fmu.dll.fmi2GetReal, self.fmu.dll.fmi2SetReal
         except BaseException:
             self.close()
             raise
 
     def _make_callbacks(self):
+        """The callbacks, with the messages routed to this unit by its
+        componentEnvironment: fmpy's logger proxy (which formats a message's
+        printf arguments) keeps one target for the whole process, so every
+        unit has the same logger, _log."""
         cb = fmi2CallbackFunctions()
-
-        def logger(_env, _name, status, _category, message):
-            self.messages.append(message.decode("utf-8", "replace"))
-
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        token = next(_TOKENS)
+        _MESSAGES[token] = self.messages
+        self._token = token
+        cb.logger = _LOGGER
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cb.componentEnvironment = token
         try:
             from fmpy.logging import addLoggerProxy
 
@@ -152,14 +173,18 @@ class FmuUnit:
 
     # ---------------------------------------------------------------- I/O
     def get(self, b: Block) -> np.ndarray:
+        c = self.fmu.component
         for p_vr, n, p_val in b.slices:
-            self._call(self.fmu.fmi2GetReal, self.fmu.component, p_vr, n, p_val)
+            if self._get_real(c, p_vr, n, p_val) > 1:
+                raise UnitError(f"{self.instance}: {self.last_message('fmi2GetReal failed')}")
         return b.val
 
     def set(self, b: Block, values) -> None:
         b.val[:] = values
+        c = self.fmu.component
         for p_vr, n, p_val in b.slices:
-            self._call(self.fmu.fmi2SetReal, self.fmu.component, p_vr, n, p_val)
+            if self._set_real(c, p_vr, n, p_val) > 1:
+                raise UnitError(f"{self.instance}: {self.last_message('fmi2SetReal failed')}")
 
     def set_values(self, values: dict) -> None:
         """Set parameters of any type by name (at set-up, not the hot path)."""
@@ -174,11 +199,6 @@ class FmuUnit:
 
     def get_real(self, names) -> np.ndarray:
         return np.array(self.fmu.getReal([self.vars[n].valueReference for n in names]))
-
-    def _call(self, fn, *args):
-        status = fn(*args)
-        if status > 1:
-            raise UnitError(self.last_message(f"{fn.__name__} failed"))
 
     def last_message(self, default: str) -> str:
         return self.messages[-1] if self.messages else default
@@ -205,6 +225,7 @@ class FmuUnit:
             elif fmu is not None:
                 fmu.freeLibrary()
         finally:
+            _MESSAGES.pop(getattr(self, "_token", None), None)
             if self.dir and self._own_file:
                 self.file.close()
             self.dir = None

@@ -18,6 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from railquake.fmus.build import fmi_layer
 from railquake.models import analysis, safety, validity
 
 VERSION = "0.2.0"  # 0.2: analysis window, safety, validity
@@ -159,6 +160,8 @@ class ResultsFile:
                        kappa=plan.kappa, duration=plan.duration, n_samples=plan.n_samples,
                        n_pairs=plan.n_pairs, window_start=plan.window.start,
                        window_end=plan.window.end, window_rule=analysis.WINDOW_RULE)
+        # the FMI layer our units ran on (fmus.native), or none without FMUs
+        f.attrs["fmi_layer"] = "none" if engine == "monolithic" else fmi_layer().label
         f.attrs["seismic_formulation"] = scenario.params["seismic"]["formulation"]
         # m/s, inf: uniform ground motion (wave passage, docs/assumptions.md A26)
         f.attrs["seismic_apparent_velocity"] = float(

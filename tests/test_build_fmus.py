@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from railquake.fmus.build import build_all
+from railquake.fmus import native
+from railquake.fmus.build import build_all, fmu_layer
 from railquake.master.cli import main
 from railquake.master.scenario import load, to_toml
 
@@ -69,3 +70,18 @@ def test_plain_structure_unit_carries_its_modal_reduction(built, tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert not list(Path(empty).rglob("reduced-*.pkl"))
+
+
+def test_prints_the_fmi_layer_each_unit_carries(built, capsys):
+    """Each unit's line names its FMI layer, as the FMU records it: our
+    compiled layer where a compiler is (here and on CI), else the stock
+    binary."""
+    scenario, out = built
+    assert main(["build-fmus", "--scenario", str(scenario), "--out", str(out)]) == 0
+    lines = [l for l in capsys.readouterr().out.splitlines() if l.endswith("]")]
+    assert len(lines) == 3
+    for line in lines:
+        fmu = Path(line.split()[1])
+        assert line.endswith(f"[{fmu_layer(fmu)}]")
+        if native.compiler() is not None and native.platform_dir() is not None:
+            assert fmu_layer(fmu).startswith(native.COMPILED + " ")
