@@ -29,9 +29,9 @@ computes anything.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
-import pickle
 from collections import OrderedDict
 from xml.etree.ElementTree import Element, SubElement
 
@@ -361,11 +361,11 @@ class VectorSlave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:
-        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        return state_to_bytes(state)
 
     @staticmethod
     def _fmu_state_from_bytes(data: bytes):
-        return pickle.loads(data)
+        return state_from_bytes(data)
 
     # ---------------------------------------------------------------- XML
     def to_xml(self, model_options=dict()):
@@ -470,6 +470,74 @@ def _unit_element(name: str) -> Element:
     u = Element("Unit", attrib={"name": name})
     SubElement(u, "BaseUnit", attrib=attrib)
     return u
+
+
+# ---------------------------------------------------------------- FMU state as data
+# A serialized FMU state is data, never code: the state's tree (dicts, lists,
+# tuples, numbers, strings, None) as JSON and its numpy arrays in an .npz
+# archive read with allow_pickle=False.  A blob from elsewhere can at worst
+# be refused (fmi2Error) or restore a wrong state; it cannot run anything.
+STATE_MAGIC = b"railquake FMU state 1\n"
+_TREE = "tree"
+
+
+def state_to_bytes(state) -> bytes:
+    arrays: dict = {}
+    tree = json.dumps(_pack(state, arrays), allow_nan=True).encode("utf-8")
+    buf = io.BytesIO()
+    buf.write(STATE_MAGIC)
+    np.savez(buf, **{_TREE: np.frombuffer(tree, dtype=np.uint8)}, **arrays)
+    return buf.getvalue()
+
+
+def state_from_bytes(data: bytes):
+    data = bytes(data)
+    if not data.startswith(STATE_MAGIC):
+        raise ValueError("not a railquake FMU state (serialized by another unit or tool)")
+    with np.load(io.BytesIO(data[len(STATE_MAGIC):]), allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    tree = json.loads(arrays.pop(_TREE).tobytes().decode("utf-8"))
+    return _unpack(tree, arrays)
+
+
+def _pack(x, arrays: dict):
+    if isinstance(x, np.ndarray):
+        if x.dtype.hasobject:
+            raise TypeError("an FMU state array of Python objects")
+        name = f"a{len(arrays)}"
+        arrays[name] = x
+        return {"$a": name}
+    if isinstance(x, np.generic):
+        return x.item()
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return x
+    if isinstance(x, tuple):
+        return {"$t": [_pack(v, arrays) for v in x]}
+    if isinstance(x, list):
+        return [_pack(v, arrays) for v in x]
+    if isinstance(x, dict):
+        if all(isinstance(k, str) and not k.startswith("$") for k in x):
+            return {k: _pack(v, arrays) for k, v in x.items()}
+        return {"$d": [[_pack(k, arrays), _pack(v, arrays)] for k, v in x.items()]}
+    raise TypeError(f"an FMU state holds a {type(x).__name__}, not data")
+
+
+def _unpack(x, arrays: dict):
+    if isinstance(x, list):
+        return [_unpack(v, arrays) for v in x]
+    if not isinstance(x, dict):
+        return x
+    if len(x) == 1 and "$a" in x:
+        return arrays[x["$a"]]
+    if len(x) == 1 and "$t" in x:
+        return tuple(_unpack(v, arrays) for v in x["$t"])
+    if len(x) == 1 and "$d" in x:
+        return {_key(_unpack(k, arrays)): _unpack(v, arrays) for k, v in x["$d"]}
+    return {k: _unpack(v, arrays) for k, v in x.items()}
+
+
+def _key(k):
+    return tuple(k) if isinstance(k, list) else k
 
 
 def read_config(resources) -> dict:

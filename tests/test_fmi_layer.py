@@ -1,12 +1,15 @@
 """Our units' compiled FMI 2.0 layer (fmus/native): the built units carry it
 where a compiler is (so CI runs it, not the fallback), values cross it
 exactly, a Python exception in a slave is fmi2Error with the slave's message
-and the host carries on, a unit loaded into another Python says so in one
-line, and the stock binary of the fallback still works."""
+and the host carries on, a state blob from elsewhere cannot run code, a unit
+loaded into another Python says so in one line, and the stock binary of the
+fallback still works."""
 from __future__ import annotations
 
 import ctypes
+import io
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -19,7 +22,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 import pythonfmu
-from railquake.fmus import native
+from railquake.fmus import base, native
 from railquake.fmus.build import build_unit, fmu_layer
 from railquake.master.fmu_unit import FmuUnit
 from railquake.master.scenario import from_dict, to_toml
@@ -191,6 +194,67 @@ def test_an_exception_in_the_slave_is_fmi2Error_with_its_message(compiled):
 def _raw(u, fname, *args) -> int:
     """An FMI function's status without fmpy's exception."""
     return getattr(u.fmu.dll, fname)(u.fmu.component, *args)
+
+
+class _Payload:
+    def __reduce__(self):
+        return (Path.touch, (Path(os.environ["RQ_PWNED"]),))
+
+
+def test_a_state_blob_from_elsewhere_cannot_run_code(compiled, tmp_path, monkeypatch):
+    """fmi2DeSerializeFMUstate of a pickle that would create a file when
+    unpickled, and of our format with an array of Python objects inside:
+    refused (fmi2Error, logged), nothing created; our own blob restores."""
+    target = tmp_path / "pwned"
+    monkeypatch.setenv("RQ_PWNED", str(target))
+    pickled = pickle.dumps({"r": _Payload()})
+    arr = io.BytesIO()
+    np.save(arr, np.array([_Payload()], dtype=object), allow_pickle=True)
+    npz = io.BytesIO()
+    np.savez(npz, tree=np.frombuffer(b'{"$a": "a0"}', dtype=np.uint8),
+             a0=np.array([_Payload()], dtype=object))
+    with_objects = base.STATE_MAGIC + npz.getvalue()
+    u = FmuUnit(compiled["excitation"], "e")
+    try:
+        u.do("enterInitializationMode")
+        u.do("exitInitializationMode")
+        for blob in (pickled, with_objects):
+            with pytest.raises(FMICallException) as e:
+                u.fmu.deSerializeFMUstate(blob)
+            assert e.value.status == 3 if HAVE_COMPILER else e.value.status >= 3
+        assert not target.exists()
+        if HAVE_COMPILER:
+            assert "not a railquake FMU state" in " ".join(u.messages)
+        state = u.fmu.getFMUstate()
+        restored = u.fmu.deSerializeFMUstate(u.fmu.serializeFMUstate(state))
+        u.fmu.setFMUstate(restored)
+    finally:
+        u.close()
+    with pytest.raises(ValueError):
+        base.state_from_bytes(pickled)
+
+
+def test_state_serialization_keeps_the_tree():
+    """The data format: nested tuples, dicts with non-string keys, None,
+    flags and arrays of several dtypes come back equal, arrays bit for bit."""
+    rng = np.random.default_rng(3)
+    st = {"r": rng.normal(size=7), "i": np.arange(3, dtype=np.int64), "s": ["a\nb", ""],
+          "phase": "running", "inputs": (True, False),
+          "extra": ((1.5, rng.normal(size=(2, 3)), None), {"$x": 1, 7: (0.25, "z")},
+                    {"y": np.array([np.nan, -0.0])}, [np.float64(2.0), np.int64(4)])}
+    back = base.state_from_bytes(base.state_to_bytes(st))
+
+    def same(a, b):
+        if isinstance(a, np.ndarray):
+            return a.dtype == b.dtype and a.shape == b.shape and \
+                a.tobytes() == b.tobytes()
+        if isinstance(a, (tuple, list)):
+            return type(a) is type(b) and len(a) == len(b) and all(map(same, a, b))
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return a == b and type(a) is type(b) or (isinstance(a, np.generic) and a == b)
+
+    assert same(st, back)
 
 
 def _other_python():
