@@ -107,6 +107,13 @@ class VectorSlave(Fmi2Slave):
         lst.append(Var(name, kind, causality, variability, initial, unit, start, desc))
         return len(lst) - 1
 
+    def set_unit(self, indices, unit) -> None:
+        """The unit of the Real variables at ``indices`` (any shape), as the
+        modelDescription gives it."""
+        decl = self._decl["real"]
+        for i in np.ravel(indices).tolist():
+            decl[i].unit = unit
+
     def lane_block(self, names, **kw) -> np.ndarray:
         """Declare a Real per (name, lane); returns indices (len(names), lanes)."""
         from .interface import lane as lane_name

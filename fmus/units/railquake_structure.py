@@ -85,23 +85,15 @@ class SlabTrackBridge(VectorSlave):
         self.side = None
 
     def _units(self, channels) -> None:
-        for o in range(3):
-            for k in range(self.n_axles):
-                for m in range(4):
-                    for l in range(self.lanes):
-                        self._decl["real"][self.i_q[o][4 * k + m, l]].unit = \
-                            nm.rate_unit(nm.MOTION_UNITS[m], o)
-        for o in range(2):
-            for k in range(self.n_axles):
-                for m in range(4):
-                    for l in range(self.lanes):
-                        self._decl["real"][self.i_f[o][4 * k + m, l]].unit = \
-                            nm.rate_unit(nm.FORCE_UNITS[m], o)
-                        self._decl["real"][self.i_qa[o][4 * k + m, l]].unit = \
-                            nm.rate_unit(nm.MOTION_UNITS[m], o)
+        for k in range(self.n_axles):
+            for m in range(4):
+                for o in range(3):
+                    self.set_unit(self.i_q[o][4 * k + m], nm.rate_unit(nm.MOTION_UNITS[m], o))
+                for o in range(2):
+                    self.set_unit(self.i_f[o][4 * k + m], nm.rate_unit(nm.FORCE_UNITS[m], o))
+                    self.set_unit(self.i_qa[o][4 * k + m], nm.rate_unit(nm.MOTION_UNITS[m], o))
         for c, ch in enumerate(channels):
-            for l in range(self.lanes):
-                self._decl["real"][self.i_ch[c, l]].unit = ch.unit.replace("^", "")
+            self.set_unit(self.i_ch[c], ch.unit.replace("^", ""))
 
     # ---------------------------------------------------------------- build
     def build(self):

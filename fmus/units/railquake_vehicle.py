@@ -85,23 +85,17 @@ class TrainVehicle(VectorSlave):
 
     def _set_units(self, train) -> None:
         """Units of the motion/force variables and of the channels."""
-        for o in range(3):
-            for k in range(self.n_axles):
-                for m, q in enumerate(nm.MOTION):
+        for k in range(self.n_axles):
+            for m in range(4):
+                for o in range(3):
                     u = nm.rate_unit(nm.MOTION_UNITS[m], o)
-                    for l in range(self.lanes):
-                        self._decl["real"][self.i_q[o][4 * k + m, l]].unit = u
-                        if o < 2:
-                            self._decl["real"][self.i_qa[o][4 * k + m, l]].unit = u
-        for o in range(2):
-            for k in range(self.n_axles):
-                for m in range(4):
-                    u = nm.rate_unit(nm.FORCE_UNITS[m], o)
-                    for l in range(self.lanes):
-                        self._decl["real"][self.i_f[o][4 * k + m, l]].unit = u
+                    self.set_unit(self.i_q[o][4 * k + m], u)
+                    if o < 2:
+                        self.set_unit(self.i_qa[o][4 * k + m], u)
+                for o in range(2):
+                    self.set_unit(self.i_f[o][4 * k + m], nm.rate_unit(nm.FORCE_UNITS[m], o))
         for c, ch in enumerate(self.vch.channels):
-            for l in range(self.lanes):
-                self._decl["real"][self.i_ch[c, l]].unit = ch.unit.replace("^", "")
+            self.set_unit(self.i_ch[c], ch.unit.replace("^", ""))
 
     # ---------------------------------------------------------------- build
     def build(self):
