@@ -30,12 +30,12 @@ from railquake.fmus import interface as nm
 from railquake.fmus import protocol
 from railquake.fmus.build import build_all
 from railquake.models.excitation import enabled_sources, excited_sources
-from railquake.models.outline import outline
 from railquake.models.recorder import Recorder
 
 from . import user_vehicle
 from .fmu_unit import FmuUnit, UnitError, UnitFile
 from .scenario import to_toml
+from .vehicle_instances import VehicleInstances
 
 FMU_DIR = None  # the FMU cache of fmus.build (~/.cache/railquake/fmus)
 INIT_ITERATIONS = 6  # static vehicle/structure iterations (contraction ~0.01 each)
@@ -98,14 +98,17 @@ class CosimEngine:
     def __init__(self, p: dict, fmu_dir=FMU_DIR, log=None):
         self.p = p
         self.user_vehicle = user_vehicle.fmu_path(p)  # a user's vehicle FMU, or None
-        self.lanes = user_vehicle.unit_lanes(p)  # one with a user's FMU
+        self.lanes = user_vehicle.unit_lanes(p)  # one: a user's FMU lane by lane
+        # a user's one-lane FMU instantiated once per lane (master.vehicle_instances)
+        self.per_lane = bool(self.user_vehicle) and self.lanes > 1
         self.text = to_toml(p)
         self.paths = build_all(self.text, self.lanes, fmu_dir, p["train"]["vehicle_model"],
                                log)
-        if self.user_vehicle:  # checked against the vehicle interface at load
+        if self.user_vehicle:  # checked again here (user_vehicle.attached checks it first)
             user_vehicle.check(self.user_vehicle, p)
             self.paths["vehicle"] = self.user_vehicle
-        self.channels = outline(p).channels  # canonical order (as the monolithic)
+        # canonical order (as the monolithic), without those a user's FMU lacks
+        self.channels = user_vehicle.report_outline(p).channels
         self._files = {}  # UnitFile per kind, read once for all the engine's batches
 
     def unit_file(self, kind: str) -> UnitFile:
@@ -119,9 +122,9 @@ class CosimEngine:
         the lanes become the excitation unit's integer lane table here, at
         the FMU boundary."""
         n = len(gravity)
-        if self.user_vehicle and n > 1:  # one-lane units: lane by lane
-            return user_vehicle.lane_by_lane(self, lanes.table(), gravity, out_every,
-                                             progress, extremes)
+        if self.user_vehicle and self.lanes == 1 and n > 1:  # one-lane units: lane by lane
+            return self._lane_by_lane(lanes.table(), gravity, out_every, progress, extremes,
+                                      t_from)
         if n > self.lanes:
             raise ValueError(f"{n} lanes in a batch; the FMUs were built for {self.lanes}")
         table = {k: np.concatenate([v, np.zeros(self.lanes - n, dtype=v.dtype)])
@@ -129,6 +132,23 @@ class CosimEngine:
         grav = np.concatenate([np.asarray(gravity, float), np.zeros(self.lanes - n)])
         with CosimRun(self, table, grav) as run:
             return run.loop(n, out_every, progress, extremes, t_from)
+
+    def _lane_by_lane(self, table: dict, gravity, out_every: int, progress, extremes: bool,
+                      t_from: float):
+        """Every lane of a batch as its own one-lane co-simulation, the results
+        stacked (a user's one-lane vehicle FMU that can be instantiated only
+        once per process: master.user_vehicle)."""
+        parts = []
+        for lane in range(len(gravity)):
+            one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
+            with CosimRun(self, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
+                parts.append(run.loop(1, out_every, progress, extremes, t_from))
+        res = parts[0]
+        res.values = np.concatenate([r.values for r in parts], axis=2)
+        res.max = np.concatenate([r.max for r in parts], axis=1)
+        res.min = np.concatenate([r.min for r in parts], axis=1)
+        res.wall = sum(r.wall for r in parts)
+        return res
 
 
 class CosimRun:
@@ -142,9 +162,12 @@ class CosimRun:
         self.t0 = _time.perf_counter()
         self.gs = self.p["cosim"]["ordering"] == "gauss-seidel"
         self.u = {}
+        idle = (np.asarray(table["mode"]) == 0) & (np.asarray(gravity) == 0)
         try:
             for k in engine.paths:
-                self.u[k] = FmuUnit(engine.unit_file(k), k)
+                self.u[k] = (VehicleInstances(engine.unit_file(k), self.lanes, ~idle)
+                             if k == "vehicle" and engine.per_lane
+                             else FmuUnit(engine.unit_file(k), k))
             values = protocol.setup_values(self.p, engine.text, self.p["cosim"]["ordering"],
                                            gravity, table)
             for kind, unit in self.u.items():
@@ -152,7 +175,6 @@ class CosimRun:
             u = self.u
             # only the values that can differ from zero cross (fmus.protocol.exchanged)
             excited = excited_sources(table, enabled_sources(self.p))
-            idle = (np.asarray(table["mode"]) == 0) & (np.asarray(gravity) == 0)
             keep = lambda names: protocol.exchanged(names, self.lanes, excited, idle)
             self.l_exc = link(u["excitation"], u["structure"], keep=keep)  # None: no excitation
             self.l_ground = link(u["excitation"], u["vehicle"], keep=keep)  # ground.acc_y/_z
@@ -187,20 +209,10 @@ class CosimRun:
             unit.close()
 
     def _initialize(self) -> None:
-        veh, st, exc = self.u["vehicle"], self.u["structure"], self.u["excitation"]
-        veh.do("enterInitializationMode")
-        _handover(veh, st)
-        st.do("enterInitializationMode")
-        _handover(st, exc)
-        exc.do("enterInitializationMode")
-        exc.do("exitInitializationMode")
-        _transfer(self.l_exc)
-        _transfer(self.l_ground)  # None: a user's vehicle FMU may take no ground input
-        static_iteration(self.l_q, self.l_f)
-        st.do("exitInitializationMode")
-        self.l_q.transfer()
-        veh.do("exitInitializationMode")
-        self.l_f.transfer()
+        """The initialization sequence (module functions below), whole."""
+        enter_initialization(self.u)
+        static_state(self.u, (self.l_exc, self.l_ground), self.l_q, self.l_f)
+        exit_initialization(self.u, self.l_q, self.l_f)
 
     def _channel_blocks(self) -> None:
         """One block of channel outputs per unit, and where each canonical
@@ -291,6 +303,53 @@ class CosimRun:
             "or use cosim.ordering = \"gauss-seidel\"")
 
 
+# ------------------------------------------------------------------ initialization
+# The one initialization sequence of the three units, after each has its
+# set-up values (fmus.protocol.setup_values).  Our master runs it whole
+# (CosimRun); the SSP writer (master.ssp.handover_values) runs its first part
+# to learn what is handed over, the system FMU's build
+# (master.system_fmu.static_motion) its first two to learn the static state.
+#
+# 1. enter_initialization: the vehicle enters initialization mode and hands
+#    its calculated parameters (axle data, suspension Jacobians) to the
+#    structure, which enters and hands its own (axle positions) to the
+#    excitation, which enters;
+# 2. static_state: the excitation exits, its outputs at t = 0 go to the
+#    structure and the vehicle, and the static state of vehicle and
+#    structure is iterated (static_iteration);
+# 3. exit_initialization: the structure exits, the vehicle receives its
+#    motion and exits, the structure receives the vehicle's forces.
+def enter_initialization(u: dict) -> tuple[dict, dict]:
+    """Step 1 on the units ``u`` (kind -> FmuUnit): what was handed over,
+    (vehicle -> structure, structure -> excitation) parameters."""
+    veh, st, exc = u["vehicle"], u["structure"], u["excitation"]
+    veh.do("enterInitializationMode")
+    to_structure = _handover(veh, st)
+    st.do("enterInitializationMode")
+    to_excitation = _handover(st, exc)
+    exc.do("enterInitializationMode")
+    return to_structure, to_excitation
+
+
+def static_state(u: dict, excitation_links, motion: Link, forces: Link) -> None:
+    """Step 2: ``excitation_links`` (excitation -> structure, -> vehicle; a
+    None link has nothing to pass: no excitation, or a user's vehicle FMU
+    without ground input), then the static iteration."""
+    u["excitation"].do("exitInitializationMode")
+    for lk in excitation_links:
+        _transfer(lk)
+    static_iteration(motion, forces)
+
+
+def exit_initialization(u: dict, motion: Link, forces: Link) -> None:
+    """Step 3: out of initialization mode, each unit with its partner's
+    latest outputs."""
+    u["structure"].do("exitInitializationMode")
+    motion.transfer()
+    u["vehicle"].do("exitInitializationMode")
+    forces.transfer()
+
+
 def static_iteration(motion: Link, forces: Link) -> None:
     """The coupled static state of vehicle and structure in initialization
     mode: their static outputs (wheelset motion, suspension forces)
@@ -301,13 +360,16 @@ def static_iteration(motion: Link, forces: Link) -> None:
         forces.transfer()
 
 
-def _handover(src: FmuUnit, dst: FmuUnit) -> None:
+def _handover(src: FmuUnit, dst: FmuUnit) -> dict:
     """Calculated parameters of src -> parameters of the same name of dst
-    (fmus.protocol.handed_over)."""
+    (fmus.protocol.handed_over); what was set."""
     names = protocol.handed_over(src.names("calculatedParameter", "Real"),
                                  dst.names("parameter", "Real"))
-    if names:
-        dst.set_values(dict(zip(names, src.get_real(names))))
+    values = dict(zip(names, (float(x) for x in src.get_real(names)))) if names else {}
+    if values:
+        dst.set_values(values)
+    return values
 
 
-__all__ = ["CosimEngine", "CosimRun", "CosimDivergence", "UnitError"]
+__all__ = ["CosimEngine", "CosimRun", "CosimDivergence", "UnitError", "enter_initialization",
+           "static_state", "exit_initialization"]

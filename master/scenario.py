@@ -10,6 +10,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import tomli_w
+
 from railquake.models.parameters import ParameterError, resolve
 
 
@@ -45,15 +47,9 @@ def load(path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    return Scenario(path, text, _attach(resolve(data), path.parent))
-
-
-def _attach(params: dict, base_dir) -> dict:
-    """A user's vehicle FMU (cosim.vehicle_fmu) found relative to the scenario
-    and checked against the vehicle interface (master.user_vehicle)."""
-    from .user_vehicle import attach
-
-    return attach(params, base_dir)
+    # a user's vehicle FMU (cosim.vehicle_fmu) is found and checked by a step
+    # of its own, before a run or a check: master.user_vehicle.attached
+    return Scenario(path, text, resolve(data))
 
 
 def from_dict(overrides: dict) -> Scenario:
@@ -62,18 +58,9 @@ def from_dict(overrides: dict) -> Scenario:
 
 
 def to_toml(d: dict) -> str:
-    """TOML text of a (partial or resolved) parameter mapping."""
-    lines = []
-    for sec, table in d.items():
-        lines.append(f"[{sec}]")
-        for k, v in table.items():
-            if isinstance(v, bool):
-                s = "true" if v else "false"
-            elif isinstance(v, str):
-                s = f'"{v}"'
-            elif isinstance(v, (list, tuple)):
-                s = "[" + ", ".join(f'"{x}"' for x in v) + "]"
-            else:
-                s = repr(v)
-            lines.append(f"{k} = {s}")
-    return "\n".join(lines) + "\n"
+    """TOML text of a (partial or resolved) parameter mapping, written by
+    tomli-w: strings escaped (quotes, backslashes, control characters),
+    lists and tables kept as they are.  The text is the FMU cache key and
+    every unit's ``scenario`` parameter; ``tomllib.loads`` gives ``d`` back
+    (tuples as lists)."""
+    return tomli_w.dumps(d)

@@ -1,17 +1,24 @@
 """A user's vehicle FMU (``[cosim] vehicle_fmu = "path/to/Vehicle.fmu"``) in
 place of the built-in vehicle unit.
 
-* ``attach`` (at scenario load): the path, relative to the scenario file, made
-  absolute, and the FMU's modelDescription checked against the vehicle
-  interface (fmus.vehicle_contract: names, types, causality, variability,
-  units, the number of axles against the train) before anything runs; the
-  first mismatch is one line naming ``cosim.vehicle_fmu`` (exit code 2).
-* The lane rule: a user's FMU has one lane (plain variable names), so with
-  it the co-simulation engine builds its own structure and excitation units
-  with one lane too, and runs every lane of a batch as a co-simulation of its
-  own (``lane_by_lane``); ``run.lanes`` still sets how many lanes a batch (a
-  process pool task) has.  Results are those of a multi-lane run: the lanes
-  are independent.
+* ``attached`` (the step between loading a scenario and running or checking
+  it: ``railquake run``, ``sweep``, ``check``): the path, relative to the
+  scenario file, made absolute, and the FMU's modelDescription checked
+  against the vehicle interface (fmus.vehicle_contract: names, types,
+  causality, variability, units, the number of axles against the train)
+  before anything runs; the first mismatch is one line naming
+  ``cosim.vehicle_fmu`` (exit code 2).  Loading a scenario
+  (master.scenario.load) opens no FMU.
+* The lane rule: a user's FMU has one lane (plain variable names); the
+  co-simulation instantiates it once per lane of a batch beside the batched
+  structure and excitation units (master.vehicle_instances).  Only an FMU
+  whose modelDescription sets ``canBeInstantiatedOnlyOncePerProcess`` runs
+  every lane as a one-lane co-simulation of its own (master.cosim.CosimEngine,
+  with one-lane structure and excitation units: slow).  Results are those of
+  a multi-lane run either way: the lanes are independent.
+* Report channels are optional: those of the scenario's train the FMU does
+  not output are left out of the results (``report_outline``), with a
+  one-line notice when it is attached.
 
 The FMU is native code (here: Python) running with the user's permissions:
 the check is of its interface, it does not make the FMU safe
@@ -20,13 +27,24 @@ from a results file.
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
 import re
+import sys
 import zipfile
 from pathlib import Path
+from xml.etree.ElementTree import iterparse
 
-import numpy as np
+from fmpy import read_model_description
 
+from railquake.fmus.vehicle_contract import required
+from railquake.models.channels import structure_side_channels
+from railquake.models.outline import Outline, outline
 from railquake.models.parameters import ParameterError
+from railquake.models.train import build_train
+
+from .fmu_unit import read_variables
+from .scenario import Scenario
 
 KEY = "cosim.vehicle_fmu"
 
@@ -38,8 +56,37 @@ def fmu_path(p: dict) -> Path | None:
 
 
 def unit_lanes(p: dict) -> int:
-    """Lanes of the master's units: one with a user's vehicle FMU."""
-    return 1 if fmu_path(p) else max(1, p["run"]["lanes"])
+    """Lanes of the master's units: one with a user's vehicle FMU that can be
+    instantiated only once per process (lane by lane), else run.lanes."""
+    path = fmu_path(p)
+    return 1 if path and once_per_process(path) else max(1, p["run"]["lanes"])
+
+
+def once_per_process(path) -> bool:
+    """The FMU's modelDescription sets canBeInstantiatedOnlyOncePerProcess."""
+    with zipfile.ZipFile(path) as z, z.open("modelDescription.xml") as f:
+        for _, el in iterparse(f):
+            if el.tag == "CoSimulation":
+                return el.get("canBeInstantiatedOnlyOncePerProcess", "false") == "true"
+    return False
+
+
+def absent_channels(p: dict) -> list:
+    """The report channels of the scenario's train the user's vehicle FMU does
+    not output (none for the built-in vehicle)."""
+    path = fmu_path(p)
+    if path is None:
+        return []
+    have = {v.name for v in read_variables(path)[2] if v.causality == "output"}
+    return [name for name, _ in train_interface(p)[1] if name not in have]
+
+
+def report_outline(p: dict) -> Outline:
+    """models.outline.outline without the channels the vehicle FMU lacks: what
+    the engine records and the results file holds."""
+    out, absent = outline(p), set(absent_channels(p))
+    return dataclasses.replace(out, channels=[c for c in out.channels
+                                              if c.name not in absent])
 
 
 def require_cosim(p: dict, engine: str) -> None:
@@ -50,17 +97,40 @@ def require_cosim(p: dict, engine: str) -> None:
 
 
 def attach(p: dict, base_dir=None) -> dict:
-    """Make ``cosim.vehicle_fmu`` absolute (relative to ``base_dir``, the
-    scenario's folder) and check the FMU; p is changed in place and returned."""
+    """Parameters with ``cosim.vehicle_fmu`` made absolute (relative to
+    ``base_dir``, the scenario's folder) and the FMU checked; a new mapping
+    (p is not changed), p itself without a user's FMU."""
     path = fmu_path(p)
     if path is None:
         return p
     if not path.is_absolute() and base_dir is not None:
         path = Path(base_dir) / path
     path = path.resolve()
-    p["cosim"]["vehicle_fmu"] = str(path)
     check(path, p)
-    return p
+    out = copy.deepcopy(p)
+    out["cosim"]["vehicle_fmu"] = str(path)
+    for line in notices(out):
+        print(f"railquake: note: {KEY}: {path.name}: {line}", file=sys.stderr)
+    return out
+
+
+def attached(sc: Scenario) -> Scenario:
+    """The scenario with its user's vehicle FMU found relative to the
+    scenario file and checked (``attach``); sc is not changed."""
+    return dataclasses.replace(sc, params=attach(sc.params, sc.path.parent if sc.path else None))
+
+
+def notices(p: dict) -> list:
+    """What a run with the user's FMU does differently, one line each."""
+    out = []
+    absent = absent_channels(p)
+    if absent:
+        out.append(f"has no {', '.join(absent)}: left out of the results")
+    if once_per_process(fmu_path(p)) and p["run"]["lanes"] > 1:
+        out.append("canBeInstantiatedOnlyOncePerProcess=\"true\": every lane runs as a "
+                   "one-lane co-simulation of its own (one-lane structure and excitation "
+                   "units; many times slower than one instance per lane)")
+    return out
 
 
 def _fail(path: Path, msg: str):
@@ -70,10 +140,6 @@ def _fail(path: Path, msg: str):
 def check(path: Path, p: dict) -> None:
     """The first mismatch between the FMU and the vehicle interface for the
     scenario p, as a ParameterError naming the key."""
-    from fmpy import read_model_description
-
-    from railquake.fmus.vehicle_contract import required
-
     if not path.is_file():
         _fail(path, f"no such file ({path})")
     try:
@@ -108,6 +174,8 @@ def check(path: Path, p: dict) -> None:
     ground = bool(p["seismic"]["enabled"])
     for req in required(n_axles, channels, p["cosim"]["ordering"] == "jacobi", ground):
         v = have.get(req.name)
+        if v is None and req.optional:  # a report channel: left out of the results
+            continue
         if v is None:
             _fail(path, f"has no {req.causality} {req.name!r} ({req.type}"
                         f"{', ' + req.unit if req.unit else ''}: {req.why})")
@@ -133,30 +201,7 @@ def _unit(v) -> str | None:
 def train_interface(p: dict) -> tuple[int, list]:
     """(number of axles, [(channel, unit)] the vehicle computes) of the
     scenario's train: the report channels that the structure side does not."""
-    from railquake.models.channels import structure_side_channels
-    from railquake.models.outline import outline
-    from railquake.models.train import build_train
-
     train = build_train(p)
     structure = {c.name for c in structure_side_channels(p, train)}
     return train.n_axles, [(c.name, c.unit) for c in outline(p, train).channels
                            if c.name not in structure]
-
-
-# ------------------------------------------------------------------ running
-def lane_by_lane(engine, table: dict, gravity, out_every: int, progress, extremes: bool):
-    """Run every lane of a batch as its own one-lane co-simulation and stack
-    the results (the lane rule of this module)."""
-    from .cosim import CosimRun
-
-    parts = []
-    for lane in range(len(gravity)):
-        one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
-        with CosimRun(engine, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
-            parts.append(run.loop(1, out_every, progress, extremes))
-    res = parts[0]
-    res.values = np.concatenate([r.values for r in parts], axis=2)
-    res.max = np.concatenate([r.max for r in parts], axis=1)
-    res.min = np.concatenate([r.min for r in parts], axis=1)
-    res.wall = sum(r.wall for r in parts)
-    return res

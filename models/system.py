@@ -12,6 +12,7 @@ from . import ground
 from .cache_dir import CACHE  # precomputed modal reductions (models.cache_dir)
 from .channels import StructureChannels, VehicleChannels, bridge_points, point_matrix
 from .moving_contacts import Axles, Contacts
+from .reduced import ReducedStructure
 from .excitation import Zero
 from .track_bridge import build_structure
 from .train import build_train, car_sequence
@@ -32,8 +33,6 @@ class StructureSystem:
         self.points = bridge_points(self.full, p)
         self.full.observation = point_matrix(self.points, self.full.n_dof)
         if p["solver"]["structure"] == "modal":
-            from .reduced import ReducedStructure
-
             s = p["solver"]
             self.structure = ReducedStructure(self.full, self.full.observation,
                                               axles.n_contacts, s["modal_cutoff"],

@@ -1,6 +1,6 @@
-"""Where a run's own answer says the model does not hold (DESIGN.md 8), in
-words a user understands; stored as the root attributes ``valid`` and
-``validity`` and shown by the summary and the report.
+"""Where a run's own answer says the model does not hold, in words a user
+understands; stored as the root attributes ``valid`` and ``validity``
+(docs/results.md) and shown by the summary and the report.
 
 * **Wheel unloading.** The linear model keeps every wheel on the rail.  A
   wheel-load decrement (P0 - P) / P0 reaching 1 means the vertical wheel
