@@ -18,10 +18,12 @@ paper-mcm   one batch of MCM samples of the paper case: seconds per sample and
 scaling     time against frequencies, samples and spans (three points each).
 mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
-marshal     nanoseconds per value of fmi2GetReal / fmi2SetReal (quick case,
-            129 lanes, and paper case, 201 lanes), each link in one call and
-            in the master's slices; and what of it is our slave's conversion
-            of pythonfmu's Python lists.
+marshal     the FMU boundary: a sweep of 1 to 10^5 values per fmi2GetReal /
+            fmi2SetReal call on our compiled FMI layer and on pythonfmu's
+            stock binary (fixed cost per call, ns per value); ns per value of
+            the master's links (quick case, 129 lanes, and paper case, 201
+            lanes) in one call and in the master's slices; and what of it is
+            our slave's conversion of pythonfmu's Python lists.
 batch-steps one batch of 201 lanes of the paper case's independent PEM plan
             through the FMUs and the monolithic engine: milliseconds per
             communication step (200 steps after 20), their ratio and the
@@ -45,10 +47,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import threading
 import time
+import timeit
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +61,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import railquake.master  # noqa: E402,F401  (one BLAS thread)
+from railquake.fmus import native  # noqa: E402
+from railquake.fmus.build import build_unit, fmu_layer  # noqa: E402
+from railquake.master import cosim, fmu_unit  # noqa: E402
 from railquake.master.batch import Batch, lanes_of  # noqa: E402
 from railquake.master.run import execute  # noqa: E402
 from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
@@ -363,18 +370,19 @@ def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
                batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
 
 
+SWEEP = (1, 10**3, 8192, 10**4, 10**5)
+
+
 def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.toml", 201)),
                  reps=10):
-    """Nanoseconds per value of one fmi2GetReal / fmi2SetReal through
-    pythonfmu, our slave's Python side included: the wheelset motion, the
-    suspension forces and the excitation of a batch of PEM lanes, read with
-    the outputs already computed (the cost of the boundary alone) and set
-    into the other unit; each link in one call and in slices of
-    master.fmu_unit.CHUNK values (what the master does)."""
-    import timeit
-
-    from railquake.master import cosim, fmu_unit
-
+    """The cost of the FMU boundary: the sweep of values per call on both FMI
+    layers (marshal_sweep), then each of the master's links (the wheelset
+    motion, the suspension forces and the excitation of a batch of PEM
+    lanes), read with the outputs already computed (the boundary alone) and
+    set into the other unit, in one call and in slices of
+    master.fmu_unit.CHUNK values (what the master does): nanoseconds per
+    value, our slave's Python side included."""
+    marshal_sweep(reps=reps)
     chunk = fmu_unit.CHUNK
     for path, n_lanes in cases:
         p = params(path)
@@ -399,8 +407,62 @@ def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.tom
                     out[f"set_ns_{label}"] = 1e9 * per(lambda: lk.dst.set(put, get.val))
                 fmu_unit.CHUNK = chunk
                 report(f"marshal {Path(path).stem} {name}", lanes=n_lanes,
-                       values=len(lk.names), chunk=chunk, **out)
+                       values=len(lk.names), chunk=chunk, layer=fmu_layer(lk.src.path), **out)
     list_conversion(chunk, reps)
+
+
+def marshal_sweep(path="scenarios/paper_7_1.toml", n_lanes=201, sizes=SWEEP, reps=10,
+                  layers=("compiled", "stock")):
+    """Microseconds per fmi2GetReal / fmi2SetReal call of ``sizes`` values
+    (one call each, the vehicle unit's Real inputs of a paper batch: no
+    output is computed, the boundary alone), on our compiled FMI layer and on
+    pythonfmu's stock binary (the units built with RAILQUAKE_FMI_LAYER=stock),
+    one after the other; with the fixed cost per call (a call of one value)
+    and the cost of each value added to it, per direction."""
+    p = params(path)
+    p["run"]["lanes"] = n_lanes
+    text, variant = to_toml(p), p["train"]["vehicle_model"]
+    chunk = fmu_unit.CHUNK
+    for layer in layers:
+        old = os.environ.pop(native.ENV, None)
+        if layer == "stock":
+            os.environ[native.ENV] = "stock"
+        try:
+            fmu = build_unit("vehicle", text, n_lanes, None, variant, log=print)
+        finally:
+            os.environ.pop(native.ENV, None)
+            if old is not None:
+                os.environ[native.ENV] = old
+        u = fmu_unit.FmuUnit(fmu, f"sweep-{layer}")
+        try:
+            names = u.names("input", "Real")
+            fmu_unit.CHUNK = 10**9  # one call per block
+            t_get, t_set = [], []
+            for n in sizes:
+                b = u.block(names[:n])
+                vals = np.random.default_rng(n).normal(size=len(b.vr))
+                number = max(1, reps * 1000 // max(n, 1000))
+                per = lambda fn: min(timeit.repeat(fn, number=number, repeat=5)) / number
+                t_set.append(per(lambda: u.set(b, vals)))
+                t_get.append(per(lambda: u.get(b)))
+            fmu_unit.CHUNK = chunk
+            n_ok = [n for n in sizes if n <= len(names)]
+            out = {"layer": fmu_layer(fmu), "values": n_ok}
+            for d, t in (("get", t_get), ("set", t_set)):
+                out[f"{d}_us_per_call"] = [round(1e6 * x, 2) for x in t]
+                # the fixed cost: a call of one value; a value's: the
+                # difference to it over the values added, and the whole
+                # call's cost per value at the master's slice
+                out[f"{d}_fixed_us"] = 1e6 * t[0]
+                out[f"{d}_ns_per_added_value"] = [
+                    round(1e9 * (t[i] - t[0]) / (n - n_ok[0]), 2)
+                    for i, n in enumerate(n_ok) if n > n_ok[0]]
+                if 8192 in n_ok:
+                    out[f"{d}_ns_per_value_at_8192"] = 1e9 * t[n_ok.index(8192)] / 8192
+            report(f"marshal sweep {layer}", lanes=n_lanes, **out)
+        finally:
+            fmu_unit.CHUNK = chunk
+            u.close()
 
 
 def list_conversion(n: int, reps: int = 10) -> None:
@@ -483,7 +545,12 @@ def main() -> None:
     ap.add_argument("--part", action="append", choices=sorted(PARTS))
     ap.add_argument("--combine", choices=("paper", "independent"),
                     help="paper-pem: only this form (default: both)")
+    ap.add_argument("--chunk", type=int,
+                    help="values per fmi2GetReal / fmi2SetReal call of the master "
+                         "(master.fmu_unit.CHUNK; default: its value)")
     args = ap.parse_args()
+    if args.chunk:
+        fmu_unit.CHUNK = args.chunk
     for name in args.part or ["A", "B", "quick"]:
         if name == "paper-pem" and args.combine:
             part_paper_pem((args.combine,))
