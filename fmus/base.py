@@ -54,6 +54,11 @@ class Var:
         self.start, self.description = start, description
 
 
+def _span(v) -> tuple:
+    """(smallest, one past the largest) of the references v; (0, 0) if none."""
+    return (int(v.min()), int(v.max()) + 1) if len(v) else (0, 0)
+
+
 class SlaveError(RuntimeError):
     """An error of the unit's model, already logged (``fmi_logged``: our
     FMI layer does not log it a second time)."""
@@ -191,32 +196,34 @@ class VectorSlave(Fmi2Slave):
     # Our compiled FMI layer (fmus.native) calls the *_into / *_from methods
     # with the value references (64-bit integers) and the values as buffers
     # over the caller's arrays, valid during the call only: nothing here
-    # keeps them.  pythonfmu's stock binary calls the list methods below.
-    def get_real_into(self, vr, out) -> None:
-        v = np.frombuffer(vr, dtype=np.intp)
-        self._refresh(v)
-        np.frombuffer(out, dtype=np.float64)[...] = self._r[v]
+    # keeps them; lo and hi are the smallest reference and one past the
+    # largest (0, 0 for none).  pythonfmu's stock binary calls the list
+    # methods below.
+    def get_real_into(self, vr, out, lo: int, hi: int) -> None:
+        self._refresh_range(lo, hi)
+        np.frombuffer(out, dtype=np.float64)[...] = self._r[np.frombuffer(vr, dtype=np.intp)]
 
-    def set_real_from(self, vr, values) -> None:
-        self._set_real(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.float64))
+    def set_real_from(self, vr, values, lo: int, hi: int) -> None:
+        self._set_real(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.float64),
+                       lo, hi)
 
-    def get_integer_into(self, vr, out) -> None:
+    def get_integer_into(self, vr, out, lo: int, hi: int) -> None:
         o = np.frombuffer(out, dtype=np.int32)
-        o[...] = self._i[self._int_index(np.frombuffer(vr, dtype=np.intp))]
+        o[...] = self._i[self._int_index(np.frombuffer(vr, dtype=np.intp), lo, hi)]
 
-    def set_integer_from(self, vr, values) -> None:
-        self._set_integer(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.int32))
+    def set_integer_from(self, vr, values, lo: int, hi: int) -> None:
+        self._set_integer(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.int32),
+                          lo, hi)
 
     def get_real(self, vrs):
         v = np.asarray(vrs, dtype=np.intp)
-        self._refresh(v)
+        self._refresh_range(*_span(v))
         return self._r[v].tolist()
 
-    def _refresh(self, v) -> None:
-        """Compute the stale output groups the references ``v`` read."""
+    def _refresh_range(self, lo: int, hi: int) -> None:
+        """Compute the stale output groups that references in [lo, hi) read."""
         self._rebuild_if_needed()
-        if self._dirty and self._phase in ("initialization", "running") and len(v):
-            lo, hi = v.min(), v.max() + 1
+        if self._dirty and self._phase in ("initialization", "running") and lo < hi:
             # in declaration order, each group at most once: a group brought
             # up to date by another (compute_group) is not computed again (in
             # initialization mode a computation can be an iteration step, so
@@ -238,43 +245,44 @@ class VectorSlave(Fmi2Slave):
                 compute()
 
     def set_real(self, vrs, values):
-        self._set_real(np.asarray(vrs, dtype=np.intp), values)
+        v = np.asarray(vrs, dtype=np.intp)
+        self._set_real(v, values, *_span(v))
 
-    def _set_real(self, v, values) -> None:
+    def _set_real(self, v, values, lo: int, hi: int) -> None:
         self._r[v] = values  # an unknown reference raises IndexError
-        if self._sets_input(v):
+        if self._sets_input(v, lo, hi):
             self.inputs_set = self.inputs_fresh = True
         self._set_parameters("real", v)
 
-    def _sets_input(self, v) -> bool:
-        """Whether the Real references ``v`` (valid ones) include an input:
-        from the count of inputs up to each reference where ``v`` spans only
-        inputs or none (the master's sets), else by looking at each."""
-        if not len(v):
-            return False
-        lo, hi = int(v.min()), int(v.max())
-        inputs = self._inputs_upto[hi + 1] - self._inputs_upto[lo]
+    def _sets_input(self, v, lo: int, hi: int) -> bool:
+        """Whether the Real references ``v`` (valid ones, in [lo, hi))
+        include an input: from the count of inputs below each reference where
+        [lo, hi) holds only inputs or none (the master's sets), else by
+        looking at each."""
+        inputs = self._inputs_upto[hi] - self._inputs_upto[lo] if lo < hi else 0
         if inputs == 0:
             return False
-        if inputs == hi + 1 - lo:
+        if inputs == hi - lo:
             return True
         return bool(np.take(self._input_r, v, mode="clip").any())
 
-    def _int_index(self, vrs) -> np.ndarray:
-        """Positions in the Integer array of value references ``vrs``."""
-        v = np.asarray(vrs, dtype=np.intp) - self._nr
-        if len(v) and (v.min() < 0 or v.max() >= self._ni):
+    def _int_index(self, vrs, lo: int, hi: int) -> np.ndarray:
+        """Positions in the Integer array of value references ``vrs``, all in
+        [lo, hi)."""
+        if lo < hi and (lo < self._nr or hi > self._nr + self._ni):
             raise IndexError("a value reference that is not an Integer variable")
-        return v
+        return np.asarray(vrs, dtype=np.intp) - self._nr
 
     def get_integer(self, vrs):
-        return self._i[self._int_index(vrs)].tolist()
+        v = np.asarray(vrs, dtype=np.intp)
+        return self._i[self._int_index(v, *_span(v))].tolist()
 
     def set_integer(self, vrs, values):
-        self._set_integer(vrs, values)
+        v = np.asarray(vrs, dtype=np.intp)
+        self._set_integer(v, values, *_span(v))
 
-    def _set_integer(self, vrs, values) -> None:
-        v = self._int_index(vrs)
+    def _set_integer(self, vrs, values, lo: int, hi: int) -> None:
+        v = self._int_index(vrs, lo, hi)
         self._i[v] = values
         self._set_parameters("int", v)
 

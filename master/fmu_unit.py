@@ -19,12 +19,14 @@ from fmpy import calloc, free
 
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
-# values per fmi2GetReal / fmi2SetReal call.  pythonfmu turns every value
-# reference and value into a Python object per call; inside a step, calls
-# of tens of thousands of values cost more per value than slices of them (a
-# paper batch of 201 lanes: 57-150 against 53-74 ms per step; timed alone
-# the cost per value does not depend on the length; docs/performance.md,
-# "Values per call"), so a block goes in slices.
+# values per fmi2GetReal / fmi2SetReal call.  With our units' FMI layer
+# (values by buffer) slices and one call cost the same per value (the quick
+# case's links, 3096-12 384 values: 4.1-5.9 ns read, 5.8-8.9 ns written
+# either way, `bench_engines.py --part marshal`, docs/performance.md "Values
+# by buffer").  With pythonfmu's stock binary (the fallback, and a user's
+# pythonfmu vehicle) long calls inside a step cost more per value than
+# slices (a paper batch of 201 lanes: 57-150 against 53-74 ms per step), so
+# a block still goes in slices.
 CHUNK = 8192
 
 

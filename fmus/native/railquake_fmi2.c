@@ -6,8 +6,8 @@
  * it matters: fmi2GetReal/SetReal/GetInteger/SetInteger hand the slave the
  * value references and the values as buffers over the caller's arrays
  * (memoryviews that numpy wraps without a copy), through the slave's
- * get_real_into(vr, out) / set_real_from(vr, values) and the Integer pair,
- * not as Python lists of one object per value.
+ * get_real_into(vr, out, lo, hi) / set_real_from(vr, values, lo, hi) and
+ * the Integer pair, not as Python lists of one object per value.
  *
  * Python: the layer needs the CPython major.minor it was compiled against
  * (RQ_PY_VERSION).  In a process that runs another Python, fmi2Instantiate
@@ -426,10 +426,12 @@ static int release(PyObject *mv)
     return 0;
 }
 
-/* slave.<method>(vr, values) with both as buffers; 0 on success.  The value
- * references arrive as 64-bit integers (numpy's index type: indexing with
- * 32-bit ones costs it a conversion of every index, more than this loop),
- * in a buffer of the instance's. */
+/* slave.<method>(vr, values, lo, hi) with vr and values as buffers and lo,
+ * hi the smallest reference and one past the largest (0, 0 for none); 0 on
+ * success.  The value references arrive as 64-bit integers (numpy's index
+ * type: indexing with 32-bit ones costs it a conversion of every index,
+ * more than this loop), in a buffer of the instance's; lo and hi come out
+ * of the same loop (numpy's min and max cost microseconds a call). */
 static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr, size_t nvr,
                         const void *values, size_t itemsize, int writable)
 {
@@ -442,13 +444,22 @@ static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr,
         u->refs = grown;
         u->n_refs = nvr;
     }
-    for (size_t i = 0; i < nvr; i++)
-        u->refs[i] = vr[i];
+    fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[0] : 0;
+    for (size_t i = 0; i < nvr; i++) {
+        fmi2ValueReference x = vr[i];
+        u->refs[i] = x;
+        lo = x < lo ? x : lo;
+        hi = x > hi ? x : hi;
+    }
     PyObject *a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
     PyObject *b = view(values, nvr * itemsize, writable ? PyBUF_WRITE : PyBUF_READ);
+    PyObject *pl = PyLong_FromUnsignedLong(lo);
+    PyObject *ph = PyLong_FromUnsignedLongLong(nvr ? (unsigned long long)hi + 1 : 0);
     PyObject *r = NULL;
-    if (a != NULL && b != NULL)
-        r = PyObject_CallMethodObjArgs(u->slave, method, a, b, NULL);
+    if (a != NULL && b != NULL && pl != NULL && ph != NULL)
+        r = PyObject_CallMethodObjArgs(u->slave, method, a, b, pl, ph, NULL);
+    Py_XDECREF(pl);
+    Py_XDECREF(ph);
     int ok = r != NULL;
     Py_XDECREF(r);
     if (ok) {
