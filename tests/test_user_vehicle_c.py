@@ -25,7 +25,7 @@ from railquake.master import cli
 from railquake.master.cosim import CosimEngine
 from railquake.master.run import execute
 from railquake.master.scenario import load, to_toml
-from railquake.master.user_vehicle import check
+from railquake.master.user_vehicle import attached, check
 from railquake.models.parameters import resolve
 
 from test_vehicle_fmu import differences  # noqa: E402  (the comparison of two results files)
@@ -55,7 +55,7 @@ def tiny(over: dict, **more) -> dict:
 def run(tmp: Path, name: str, d: dict, fmu="") -> Path:
     d.setdefault("cosim", {})["vehicle_fmu"] = str(fmu)
     (tmp / f"{name}.toml").write_text(to_toml(d))
-    return execute(load(tmp / f"{name}.toml"), "pem", "cosim", tmp / f"{name}.h5",
+    return execute(attached(load(tmp / f"{name}.toml")), "pem", "cosim", tmp / f"{name}.h5",
                    workers=1, progress=False)
 
 
