@@ -59,8 +59,12 @@ def _parser() -> argparse.ArgumentParser:
     ssd.add_argument("scenario")
     ssd.add_argument("--out", help="output .ssp file")
 
-    chk = sub.add_parser("check", help="validate a scenario file")
+    chk = sub.add_parser("check", help="validate a scenario file: it passes exactly what "
+                         "`run` with the same --method, --engine and --dask accepts")
     chk.add_argument("scenario")
+    chk.add_argument("--method", choices=("mean", "pem", "mcm", "all"), default="pem")
+    chk.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim")
+    _dask_option(chk)
     _study_parsers(sub)
     return ap
 
@@ -123,18 +127,20 @@ def _dispatch(args) -> int:
 
         return study_report_command(args)
     if args.command == "check":
-        load(args.scenario)
+        from .preflight import validate
+
+        validate(load(args.scenario), args.method, args.engine, args.dask)
         print(f"{args.scenario}: ok")
         return 0
     if args.command == "modes":
         return _modes(args)
     if args.command == "run":
+        from .preflight import validate
         from .run import run_command
-        from .user_vehicle import require_cosim
 
-        require_cosim(load(args.scenario).params, args.engine)  # issue 9
-
-        return run_command(args)
+        sc = load(args.scenario)
+        plan = validate(sc, args.method, args.engine, args.dask)  # as `check` does
+        return run_command(args, sc, plan)
     if args.command == "report":
         from .report import report_command
 

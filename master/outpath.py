@@ -34,7 +34,7 @@ def _target(path: Path) -> os.stat_result | None:
     is nothing; InputError for a symlink that points to nothing."""
     try:
         return path.stat()
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # (its folder is checked next)
         if path.is_symlink():
             raise InputError(f"--out {path} is a symlink to nothing "
                              f"({os.readlink(path)}); remove it or give another path") \

@@ -103,9 +103,9 @@ def check(path: Path) -> None:
             raise ReportError(f"{path}: not a railquake results file (no '{missing[0]}')")
         if not bool(f.attrs["complete"]):
             if holder:
-                raise ReportError(f"{path}: in use: railquake run (pid {holder}) is writing "
-                                  "it (complete = false); report it when the run has "
-                                  "finished")
+                raise ReportError(f"{path}: in use: a railquake run (pid {holder}) is "
+                                  "writing this file (complete = false); report it when "
+                                  "the run has finished")
             out = path.with_name(path.name.removesuffix(".partial"))
             raise ReportError(
                 f"{path}: unfinished: the run is not complete (complete = false); finish it "

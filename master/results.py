@@ -78,8 +78,9 @@ class OutputLock:
     kernel when the process ends, however it ends), so that a second run on
     the same --out is refused instead of deleting the first one's file."""
 
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, what: str | None = None):
         self.path = out.with_name(out.name + ".lock")
+        self.what = what or str(out)  # what the lock keeps, for the message
         self.fd = None
 
     def __enter__(self):
@@ -94,8 +95,7 @@ class OutputLock:
             other = os.pread(self.fd, 32, 0).decode(errors="replace").strip() or "?"
             os.close(self.fd)
             raise OutputError(f"another railquake run (pid {other}) is writing "
-                              f"{self.path.with_suffix('')}; wait for it or choose another "
-                              "--out") from None
+                              f"{self.what}; wait for it or choose another --out") from None
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, str(os.getpid()).encode(), 0)
         return self
@@ -132,7 +132,7 @@ def unreadable(path: Path, error: OSError, ours: bool = False) -> str:
     not an HDF5 file at all.  ``ours``: this process holds its lock."""
     pid = None if ours else lock_holder(path)
     if pid is not None:
-        return f"in use: railquake run (pid {pid}) is writing it"
+        return f"in use: a railquake run (pid {pid}) is writing this file"
     try:
         with open(path, "rb") as fh:
             head = fh.read(len(HDF5_SIGNATURE))
@@ -156,8 +156,9 @@ def resume_source(out: Path, key: str) -> Path | None:
         with h5py.File(src, "r") as f:
             theirs = f.attrs.get("run_key")
     except OSError as e:
-        raise ResumeError(f"--resume: {src} is {unreadable(src, e, ours=True)}; rerun without "
-                          "--resume to start again") from None
+        raise ResumeError(f"--resume: {src} is not a readable HDF5 results file "
+                          f"({unreadable(src, e, ours=True)}); rerun without --resume to "
+                          "start again") from None
     if theirs is None:
         raise ResumeError(f"--resume: {src} is not a railquake results file; rerun "
                           "without --resume")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from railquake.models.outline import Outline
 from railquake.models.parameters import ParameterError
 
 from . import errors
+from .fmu_trial import try_user_fmu
 from .outpath import file_out
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
@@ -255,12 +257,13 @@ def prepare_engine(engine: str, p: dict, log=None) -> None:
 
 
 def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
-            resume: bool = False, progress: bool = True, dask=None) -> Path:
+            resume: bool = False, progress: bool = True, dask=None, on_start=None) -> Path:
     """Run a scenario into ``out``: everything is checked before anything is
     written; the run writes ``<out>.partial`` and replaces ``out`` with it
     only once it is complete (results.partial_path); a failure before the
     first batch leaves no partial file.  ``dask``: a scheduler address; the
-    batches run there (master.dask_pool)."""
+    batches run there (master.dask_pool).  ``on_start``: called when every
+    check has passed, before anything is built."""
     out = Path(out)
     p = sc.params
     dask = dask or p["run"]["dask"] or None  # --dask overrides [run] dask
@@ -270,6 +273,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     with OutputLock(out):
         key = run_key(sc.text, method, engine)
         part = resume_source(out, key) if resume else None  # refused before any build
+        if on_start:  # every check passed (run_command's plan line)
+            on_start()
         prepare_engine(engine, p, log=errors.say if progress else None)
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
@@ -365,18 +370,105 @@ def _run_workers(rf, plan, todo, p, engine, every, bar, workers) -> None:
     pool.shutdown()
 
 
-def run_command(args) -> int:
+# The cost model of the plan line, from docs/performance.md's measured
+# figures (AMD, 2 cores): a monolithic step costs a lane-independent part and
+# a part per lane, measured on the quick (3 spans, 2 cars: 1.05 ms + 12.9 us
+# per lane) and the paper case (15 spans, 8 cars: 6.68 ms + 97.8 us per lane),
+# here a power law of the spans through both; a co-simulation step 2.7 times
+# the monolithic one (a paper batch of 201 lanes: 65.6 against 24.2 ms);
+# about 10 s of start-up.  Memory: a process holds about 200 MB and 0.5 MB
+# per lane and car (the paper's independent PEM: 0.96 GB largest process at
+# 201 lanes of 8 cars, 2.2 GB all; the quick PEM 290 MB at 129 lanes of 2).
+# It gives the paper PEM's 56 min as 59 min, its 2.2 GB as 2.2 GB, the quick
+# PEM's 19 s as 24 s and 0.69 GB as 0.86 GB; the paper MCM's 1.0 h as 38 min.
+_STEP_FIXED_S, _STEP_LANE_S, _SPANS = 1.05e-3, 12.9e-6, 3
+_EXP_FIXED, _EXP_LANE = 1.15, 1.26  # log(6.68 / 1.05) / log(5), log(97.8 / 12.9) / log(5)
+_COSIM_FACTOR, _START_S = 2.7, 10.0
+_PROC_BYTES, _LANE_CAR_BYTES = 200e6, 0.5e6
+
+
+def estimate(plan: Plan, p: dict, engine: str, workers: int) -> tuple[float, float]:
+    """(seconds, peak bytes) of a run of ``plan`` on ``workers`` processes,
+    from the cost model above (an estimate: within a factor of 2)."""
+    s = p["bridge"]["n_spans"] / _SPANS
+    fixed, per_lane = _STEP_FIXED_S * s ** _EXP_FIXED, _STEP_LANE_S * s ** _EXP_LANE
+    factor = _COSIM_FACTOR if engine == "cosim" else 1.0
+    steps = round(plan.duration / p["solver"]["dt"])
+    times = sorted((factor * steps * (fixed + per_lane * b.lanes) for b in plan.batches),
+                   reverse=True)
+    loads = [0.0] * workers
+    for t in times:  # the pool hands the next batch to the first free worker
+        loads[loads.index(min(loads))] += t
+    cars = p["train"]["n_trailers"] + p["train"]["n_motor_cars"]
+    biggest = max(b.lanes for b in plan.batches)
+    peak = _PROC_BYTES + workers * (_PROC_BYTES + _LANE_CAR_BYTES * cars * biggest)
+    return _START_S + max(loads), peak
+
+
+def available_memory() -> float | None:
+    """Bytes the machine can give (MemAvailable of /proc/meminfo; None where
+    there is none)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def announce(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> None:
+    """The plan in one line on stderr before the run starts (``--quiet``:
+    none); a plan whose estimated peak memory exceeds the available memory
+    is refused (ParameterError naming run.lanes, exit code 2)."""
+    n = 1 if dask else worker_count(workers, len(plan.batches))
+    seconds, peak = estimate(plan, p, engine, n)
+    free = available_memory()
+    if free is not None and peak > free and not dask:
+        raise ParameterError(
+            f"run.lanes = {p['run']['lanes']}: the plan's estimated peak memory "
+            f"{peak / 1e9:.1f} GB ({n} worker{'s' if n > 1 else ''} of batches up to "
+            f"{max(b.lanes for b in plan.batches)} lanes) exceeds the available "
+            f"{free / 1e9:.1f} GB; lower run.lanes or --workers")
+    if quiet:
+        return
+    where = "on the Dask cluster" if dask else f"on {n} worker{'s' if n > 1 else ''}"
+    per = "per worker process" if dask else "peak memory"
+    mins = f"{seconds / 60:.0f} min" if seconds >= 600 else f"{seconds:.0f} s"
+    print(f"railquake: plan: {plan.lanes} lanes in {len(plan.batches)} batch"
+          f"{'es' if len(plan.batches) > 1 else ''} of up to "
+          f"{max(b.lanes for b in plan.batches)} {where} ({engine}); estimated "
+          f"{mins}{' if one worker' if dask else ''} and {peak / 1e9:.1f} GB {per} "
+          "(a cost model from docs/performance.md's figures, within a factor of 2)",
+          file=sys.stderr)
+
+
+def start(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> None:
+    """What run_command does once every check passed: try a user's vehicle
+    FMU in a child process (master.fmu_trial), then print the plan."""
+    try_user_fmu(p)
+    announce(plan, p, engine, workers, dask, quiet)
+
+
+def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> int:
     """``railquake run``: exit 0 done, 1 the run failed, 2 bad input, 130
     interrupted; every failure is one line on stderr (master.errors), with
-    what the run left behind."""
-    sc = load(args.scenario)
+    what the run left behind.  ``sc``: the scenario, loaded and checked
+    (master.preflight.validate, as ``check`` does) by the cli."""
+    if args.workers < 0:
+        raise OutputError(f"--workers must be 0 (all cores) or more, got {args.workers}")
+    sc = sc or load(args.scenario)
+    p = sc.params
+    plan = plan or make_plan(p, args.method, report_outline(p), args.engine)
+    dask = getattr(args, "dask", None) or p["run"]["dask"] or None
     out = file_out(args.out, f"results/{sc.name}.h5", siblings=(".partial", ".lock"))
     t0 = time.perf_counter()
     try:
-        if args.workers < 0:
-            raise OutputError(f"--workers must be 0 (all cores) or more, got {args.workers}")
         execute(sc, args.method, args.engine, out, args.workers, args.resume,
-                progress=not args.quiet, dask=getattr(args, "dask", None))
+                progress=not args.quiet, dask=getattr(args, "dask", None),
+                on_start=lambda: start(plan, p, args.engine, args.workers, dask,
+                                       args.quiet))
     except BaseException as e:  # noqa: BLE001 - one line and the code (master.errors)
         return errors.handle(e, after=_kept(out))
     from .summary import print_summary

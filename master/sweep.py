@@ -26,11 +26,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
+from tqdm import tqdm
 
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
 from . import errors
+from .fmu_trial import try_user_fmu
 from .outpath import folder_out
+from .preflight import validate
+from .results import OutputLock
+from .run import execute
 from .scenario import Scenario, _attach, load, to_toml
 
 MANIFEST = "sweep.json"
@@ -226,19 +231,21 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
 def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
               engine: str = "cosim", workers: int = 0, resume: bool = False,
               progress: bool = True, log=errors.say, dask=None) -> list[Case]:
-    from tqdm import tqdm
-
-    from railquake.models.outline import outline
-
-    from .run import execute, make_plan
-
-    from .user_vehicle import require_cosim
-
     cases = plan_cases(base, sets)
-    for c in cases:
-        require_cosim(c.scenario.params, engine)
+    # every case checked as `railquake check` does, before anything is written
+    lanes = [validate(c.scenario, method, engine, dask).lanes for c in cases]
+    for p in {c.scenario.params["cosim"]["vehicle_fmu"]: c.scenario.params
+              for c in cases}.values():
+        try_user_fmu(p)  # each user FMU once, in a child process (master.fmu_trial)
     out.mkdir(parents=True, exist_ok=True)
-    write_manifest(out, base, sets, cases, method, engine)
+    with OutputLock(out / MANIFEST, what=f"the sweep folder {out}"):
+        return _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume,
+                          progress, log, dask)
+
+
+def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, progress, log,
+               dask) -> list[Case]:
+    """The sweep, its folder locked (a second sweep on it is refused)."""
     states = [case_state(out / c.file, c.scenario, method, engine) if resume else "missing"
               for c in cases]
     if resume:
@@ -246,8 +253,7 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
         if bad:
             raise ParameterError(f"{out / bad[0]} is from a different scenario, method or "
                                  "engine; rerun without --resume to overwrite it")
-    lanes = [make_plan(c.scenario.params, method, outline(c.scenario.params)).lanes
-             for c in cases]
+    write_manifest(out, base, sets, cases, method, engine)
     todo = [i for i, s in enumerate(states) if s != "complete"]
     bar = tqdm(total=sum(lanes), unit="lane", disable=not progress, dynamic_ncols=True,
                desc=f"sweep: {len(cases)} cases")

@@ -392,9 +392,12 @@ def _check_value(where: str, spec: Param, value):
     elif isinstance(default, str):
         if not isinstance(value, str):
             raise ParameterError(f"{where} must be a string, got {value!r}")
+        _printable(where, value)
     elif isinstance(default, tuple):
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ParameterError(f"{where} must be a list of strings, got {value!r}")
+        for v in value:
+            _printable(where, v)
         value = tuple(value)
     if spec.choices is not None and value not in spec.choices:
         raise ParameterError(f"{where} = {value!r} is not one of {', '.join(spec.choices)}")
@@ -403,6 +406,17 @@ def _check_value(where: str, spec: Param, value):
     if spec.hi is not None and value > spec.hi:
         raise ParameterError(f"{where} = {value} is above the maximum {spec.hi}{_u(spec)}")
     return value
+
+
+def _printable(where: str, value: str) -> None:
+    """Strings travel into the units (their scenario parameter) and file
+    names: any Unicode is fine, control characters (NUL, newline, escape
+    sequences) are not."""
+    bad = next((c for c in value if ord(c) < 32 or 127 <= ord(c) < 160), None)
+    if bad is not None:
+        raise ParameterError(f"{where} contains the control character {bad!r} "
+                             f"(at {value.index(bad)}); strings may hold any printable "
+                             "text")
 
 
 def resolve(overrides: dict) -> dict:

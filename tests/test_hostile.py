@@ -10,10 +10,11 @@ import os
 import stat
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
-import h5py
 import pytest
+import tomli_w
 
 from railquake.master import errors
 from railquake.master.cli import main
@@ -250,3 +251,214 @@ def test_exit_code_table():
         assert errors.exit_code(e) == errors.FAILURE
     assert errors.message(KeyError("k")) == "KeyError: 'k'"
     assert errors.message(RuntimeError("a\nb")) == "a"
+
+
+# ------------------------------------------------------------------ check == run
+SAME_BAD = {
+    "output_every": ("[run]\noutput_every = 100000\n", [], "run.output_every"),
+    "dask_key": ('[run]\ndask = "foo"\n', [], "run.dask"),
+    "dask_option": ("", ["--dask", "foo"], "--dask"),
+    "dask_port": ("", ["--dask", "tcp://host:99999"], "--dask"),
+    "dask_scheme": ("", ["--dask", "http://host:8786"], "--dask"),
+    "fmu_nul": ('[cosim]\nvehicle_fmu = "car\\u0000.fmu"\n', [], "cosim.vehicle_fmu"),
+    "fmu_escape": ('[cosim]\nvehicle_fmu = "\\u001b[31m.fmu"\n', [], "cosim.vehicle_fmu"),
+    "fmu_newline": ('[cosim]\nvehicle_fmu = "a\\nb.fmu"\n', [], "cosim.vehicle_fmu"),
+    "fmu_quotes_missing": ('[cosim]\nvehicle_fmu = \'"q" \\\\ Zürich.fmu\'\n', [],
+                           "cosim.vehicle_fmu"),
+    "wave_passage_cosim": ('[seismic]\napparent_velocity = 500.0\nformulation = '
+                           '"consistent"\n', [], "apparent_velocity"),
+    "no_pem_source": ("[irregularity]\nenabled = false\n[seismic]\nenabled = false\n",
+                      [], "--method pem"),
+}
+
+
+@pytest.mark.parametrize("case", list(SAME_BAD))
+def test_check_refuses_exactly_what_run_refuses(tmp_path, capsys, case):
+    """`check` and `run` (and a sweep of the scenario) given the same bad
+    input give the same one line naming the key, exit 2, and the run starts
+    nothing (no lock, no partial file, no sweep manifest)."""
+    text, options, key = SAME_BAD[case]
+    toml = tmp_path / "s.toml"
+    toml.write_text("[train]\nn_trailers = 0\n" + text)
+    rc_c, err_c = cli(capsys, "check", toml, *options)
+    out = tmp_path / "r.h5"
+    rc_r, err_r = cli(capsys, "run", toml, *options, "--out", out)
+    rc_s, err_s = cli(capsys, "sweep", toml, *options, "--set", "train.speed_kmh=200,300",
+                      "--out", tmp_path / "sw")
+    assert rc_c == rc_r == rc_s == 2, (err_c, err_r, err_s)
+    assert key in one_line(err_c) and one_line(err_c) == one_line(err_r), (err_c, err_r)
+    assert key in one_line(err_s)
+    assert not list(tmp_path.glob("r.h5*"))
+    assert not (tmp_path / "sw" / "sweep.json").exists()
+
+
+def test_hostile_but_valid_fmu_path_is_accepted(tmp_path, capsys):
+    """Quotes, backslashes, spaces and unicode in a path are valid: a
+    missing FMU at such a path is reported as missing (not as a broken
+    scenario), the same by check and run; the path survives to_toml."""
+    odd = 'it\'s "my" car \\ Zürich ☃.fmu'
+    toml = tmp_path / "s.toml"
+    toml.write_text(tomli_w.dumps({"cosim": {"vehicle_fmu": odd}}))
+    rc_c, err_c = cli(capsys, "check", toml)
+    rc_r, err_r = cli(capsys, "run", toml, "--out", tmp_path / "r.h5")
+    assert rc_c == rc_r == 2 and one_line(err_c) == one_line(err_r)
+    assert "cosim.vehicle_fmu" in err_c and "control character" not in err_c
+
+
+def test_second_sweep_on_a_held_folder_is_refused(tmp_path, capsys):
+    """A sweep folder has a lock like a results file: a second sweep on the
+    same --out while the first holds it is one line, exit 2, and the first
+    one's manifest stays as it was."""
+    from railquake.master.results import OutputLock
+
+    folder = tmp_path / "sw"
+    folder.mkdir()
+    (folder / "sweep.json").write_text('{"mine": true}\n')
+    with OutputLock(folder / "sweep.json"):
+        rc, err = cli(capsys, "sweep", QUICK, "--set", "train.speed_kmh=200,300", "--out",
+                      folder, "--engine", "monolithic", "--method", "mean")
+    assert rc == 2 and "another railquake run" in one_line(err) and str(folder) in err
+    assert (folder / "sweep.json").read_text() == '{"mine": true}\n'
+
+
+# ------------------------------------------------------------------ a user FMU that dies
+@pytest.fixture(scope="module")
+def user_fmu(tmp_path_factory):
+    """A sound user vehicle FMU (tests/test_vehicle_fmu's linear car)."""
+    from test_vehicle_fmu import build, scenario_data
+
+    from railquake.models.parameters import resolve
+
+    tmp = tmp_path_factory.mktemp("user_fmu")
+    return build(tmp, resolve(scenario_data())), scenario_data
+
+
+def _broken(fmu: Path, dest: Path, slave: str) -> Path:
+    """The FMU with its Python slave replaced by ``slave``'s text: what a
+    user's FMU that cannot instantiate, or that crashes its process, does."""
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(dest, "w") as out:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith("resources/linear_vehicle.py"):
+                data = slave.encode()
+            out.writestr(info, data)
+    return dest
+
+
+@pytest.mark.parametrize("how,slave,words", [
+    ("raises", "raise ImportError('the slave needs numpy 9')\n", "numpy 9"),
+    ("aborts", "import os\nos.abort()\n", "crashed"),
+])
+def test_a_user_fmu_that_fails_or_crashes_is_one_line(tmp_path, capsys, user_fmu, how, slave,
+                                                      words):
+    """Tried in a child process before the run: one line naming the FMU,
+    exit 1, no lock and no partial file (no batch finished)."""
+    fmu, scenario_data = user_fmu
+    bad = _broken(fmu, tmp_path / f"Vehicle_{how}.fmu", slave)
+    toml = tmp_path / "s.toml"
+    toml.write_text(tomli_w.dumps(scenario_data(cosim={"vehicle_fmu": str(bad)})))
+    out = tmp_path / "r.h5"
+    rc, err = cli(capsys, "run", toml, "--method", "mean", "--workers", "1", "--out", out)
+    line = one_line(err)
+    assert rc == 1 and bad.name in line and words in line, err
+    assert not list(tmp_path.glob("r.h5*"))  # no lock, no partial, no results
+
+
+# ------------------------------------------------------------------ the plan line
+TINY = ROOT / "tests" / "data" / "tiny.toml"
+
+
+def test_plan_line_before_a_run_and_quiet_keeps_it_out(tmp_path, capsys):
+    """One line on stderr before the run (lanes, batches, workers, time and
+    memory estimated), none with --quiet; the run itself goes on."""
+    argv = ["run", TINY, "--engine", "monolithic", "--method", "mean", "--workers", "1"]
+    rc, err = cli(capsys, *argv, "--out", tmp_path / "a.h5")
+    plan = [ln for ln in err.splitlines() if ln.startswith("railquake: plan:")]
+    assert rc == 0 and len(plan) == 1, err
+    assert all(w in plan[0] for w in ("1 lanes", "1 batch", "1 worker", "estimated", "GB"))
+    (tmp_path / "b.h5").write_bytes((tmp_path / "a.h5").read_bytes())
+    rc, err = cli(capsys, *argv, "--quiet", "--resume", "--out", tmp_path / "b.h5")
+    assert rc == 0 and "plan:" not in err  # (a resumed complete file: no batch to run)
+
+
+def test_a_plan_beyond_the_memory_is_refused_naming_run_lanes(tmp_path, capsys, monkeypatch):
+    from railquake.master import run
+
+    monkeypatch.setattr(run, "available_memory", lambda: 1e8)  # 100 MB free
+    out = tmp_path / "r.h5"
+    rc, err = cli(capsys, "run", TINY, "--engine", "monolithic", "--out", out)
+    assert rc == 2 and "run.lanes" in one_line(err) and "memory" in err
+    assert not list(tmp_path.glob("r.h5*"))
+
+
+def test_the_cost_model_gives_the_measured_paper_pem_within_2x():
+    """docs/performance.md: the paper's independent PEM, 12 batches of 201
+    lanes on 2 workers, 56.1 min and 2.20 GB for all processes (measured);
+    the model the plan line uses is calibrated on these figures' parts (a
+    step's fixed and per-lane costs), not on this total."""
+    from railquake.master import run
+    from railquake.master.preflight import validate
+    from railquake.master.scenario import load
+
+    sc = load(ROOT / "scenarios" / "paper_7_1.toml")
+    plan = validate(sc, "pem", "cosim")
+    seconds, peak = run.estimate(plan, sc.params, "cosim", 2)
+    assert len(plan.batches) == 12
+    assert 0.5 < seconds / (56.1 * 60) < 2 and 0.5 < peak / 2.20e9 < 2
+
+
+# ------------------------------------------------------------------ generated input
+def _values():
+    from hypothesis import strategies as st
+
+    scalar = st.one_of(st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                       st.text(max_size=12),
+                       st.sampled_from(["", "x\x00y", "a\nb", "\x1b[2J", "tcp://", "nan",
+                                        "Zürich ☃", 'q"\\', "inf", "-1"]))
+    return st.one_of(scalar, st.lists(scalar, max_size=3),
+                     st.dictionaries(st.text(max_size=4), scalar, max_size=2))
+
+
+def test_generated_scenario_values_are_one_line_and_exit_2_or_ok(tmp_path):
+    """Hypothesis throws generated values at every scenario key through
+    `railquake check`: each is accepted (exit 0) or refused in one line,
+    exit 2, naming its key; never a failure (exit 1) or a traceback.  On
+    the tiny scenario, 60 examples (about 20 s)."""
+    import contextlib
+    import io
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from railquake.models.parameters import DEFAULTS
+
+    keys = [(s, k) for s, t in DEFAULTS.items() for k in t]
+    base = tomllib.loads(TINY.read_text())
+    base["pem"]["seismic_grid"] = "linear"  # (the adaptive one may build the structure)
+    unnamed = []
+
+    @settings(max_examples=60, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(st.sampled_from(keys), _values())
+    def one(key, value):
+        sec, name = key
+        d = {s: dict(t) for s, t in base.items()}
+        d.setdefault(sec, {})[name] = value
+        toml = tmp_path / "g.toml"
+        toml.write_text(tomli_w.dumps(d))
+        err, out = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            rc = main(["check", str(toml), "--engine", "monolithic"])
+        assert rc in (0, 2), (key, value, err.getvalue())
+        if rc == 2:
+            line = one_line(err.getvalue())
+            assert line.startswith("railquake: error:"), line
+            if name not in line and sec not in line:
+                unnamed.append((key, value, line))
+        else:
+            assert out.getvalue().strip().endswith(": ok")
+
+    one()
+    assert not unnamed, unnamed  # every refusal names its key (or its section)
