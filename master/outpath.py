@@ -44,13 +44,22 @@ def _target(path: Path) -> os.stat_result | None:
         raise InputError(f"--out {path}: {e.strerror}") from None
 
 
-def _parent_ready(path: Path) -> None:
+def _parent_ready(path: Path, make: bool = True) -> None:
+    """The folder of ``path`` exists (made now if ``make``) and is writable;
+    without ``make``: its nearest existing ancestor is a writable folder."""
     parent = path.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"--out {path}: cannot create the folder {parent}: "
-                         f"{e.strerror}") from None
+    if make:
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(f"--out {path}: cannot create the folder {parent}: "
+                             f"{e.strerror}") from None
+    else:
+        while not os.path.lexists(parent) and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise InputError(f"--out {path}: cannot create the folder {path.parent}: "
+                             f"{parent} is not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"--out {path}: the folder {parent} is not writable")
 
@@ -83,16 +92,20 @@ def file_out(value, default, siblings=()) -> Path:
     return path
 
 
-def folder_out(value, default) -> Path:
+def folder_out(value, default, make: bool = True) -> Path:
     """``--out`` of a command that writes into a folder (``report``,
-    ``compare``, ``sweep``, ``build-fmus``); the folder is made now."""
+    ``compare``, ``sweep``, ``build-fmus``); the folder is made now, or
+    (``make`` false: ``sweep``, which makes it once every case is checked)
+    only checked to be makeable."""
     path = _given(value, default)
     st = _target(path)
     if st is not None and not stat.S_ISDIR(st.st_mode):
         what = "a file" if stat.S_ISREG(st.st_mode) else _what(st.st_mode)
         raise InputError(f"--out {path} is {what}, not a folder; give a folder (it is made "
                          "if missing)")
-    _parent_ready(path)
+    _parent_ready(path, make)
+    if not make:
+        return path
     try:
         path.mkdir(exist_ok=True)
     except OSError as e:

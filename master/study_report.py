@@ -33,6 +33,7 @@ import numpy as np
 
 from railquake.models.parameters import DEFAULTS, ParameterError
 
+from .outpath import folder_out
 from .report import ReportError, _figure, _label, _log_axis, _plot, _save, _table, \
     _tex, _ylabel, check
 from .sweep import MANIFEST, case_label, format_value, read_manifest
@@ -320,11 +321,11 @@ def _natural_table(freqs: dict) -> str:
 
 def study_report_command(args) -> int:
     folder = Path(args.results)
-    out = Path(args.out) if args.out else folder / "report"
     if not (folder / MANIFEST).is_file():
         print(f"railquake: error: {folder}: a folder but not a sweep folder (no {MANIFEST}"
               "); give a results file or a `railquake sweep` folder", file=sys.stderr)
         return 2
+    out = folder_out(args.out, folder / "report")  # master.outpath
     try:
         res = write_study_report(folder, out)
     except (ReportError, ParameterError) as e:

@@ -31,11 +31,11 @@ from tqdm import tqdm
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
 from . import errors
+from . import run as runs  # runs.execute, looked up at each case
 from .fmu_trial import try_user_fmu
 from .outpath import folder_out
 from .preflight import validate
-from .results import OutputLock
-from .run import execute
+from .results import OutputLock, unreadable
 from .scenario import Scenario, _attach, load, to_toml
 
 MANIFEST = "sweep.json"
@@ -209,8 +209,8 @@ def read_manifest(folder: Path) -> dict:
 # ------------------------------------------------------------------ running
 def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
     """'missing', 'complete', 'partial' (same run, unfinished: the case file
-    or, as a run leaves it, its ``.partial`` file next to it) or 'other' (a
-    file of a different run)."""
+    or, as a run leaves it, its ``.partial`` file next to it), 'other' (a
+    file of a different run) or 'damaged: <why>' (not a readable file)."""
     from .results import partial_path, run_key
 
     for f_path in (path, partial_path(path)):
@@ -223,8 +223,9 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
                 if f_path == path and bool(f.attrs.get("complete")):
                     return "complete"
                 return "partial"
-        except OSError:
-            return "other"
+        except OSError as e:
+            return f"damaged: {f_path} is not a readable HDF5 results file " \
+                f"({unreadable(f_path, e)})"
     return "missing"
 
 
@@ -253,6 +254,10 @@ def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, p
         if bad:
             raise ParameterError(f"{out / bad[0]} is from a different scenario, method or "
                                  "engine; rerun without --resume to overwrite it")
+        damaged = [s for s in states if s.startswith("damaged")]
+        if damaged:
+            raise ParameterError(f"--resume: {damaged[0].removeprefix('damaged: ')}; remove "
+                                 "it or rerun without --resume")
     write_manifest(out, base, sets, cases, method, engine)
     todo = [i for i, s in enumerate(states) if s != "complete"]
     bar = tqdm(total=sum(lanes), unit="lane", disable=not progress, dynamic_ncols=True,
@@ -262,7 +267,7 @@ def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, p
         for i in todo:
             c = cases[i]
             bar.set_postfix_str(case_label(c.values))
-            execute(c.scenario, method, engine, out / c.file, workers,
+            runs.execute(c.scenario, method, engine, out / c.file, workers,
                     resume=states[i] == "partial", progress=False, dask=dask)
             bar.update(lanes[i])
     finally:
@@ -276,7 +281,7 @@ def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, p
 def sweep_command(args) -> int:
     base = load(args.scenario)
     sets = [parse_set(s) for s in args.set or []]
-    out = folder_out(args.out, f"results/{base.name}_sweep")
+    out = folder_out(args.out, f"results/{base.name}_sweep", make=False)
     t0 = time.perf_counter()
     try:
         run_sweep(base, sets, out, args.method, args.engine, args.workers, args.resume,
