@@ -150,21 +150,22 @@ def grid_errors(sources: dict) -> list:
 
 
 def irregularity_grid(p: dict, stats: dict) -> list:
-    """A channel whose variance's estimated grid error (stats[name]
-    ["grid_error"], relative, from grid_errors) is above GRID_TOLERANCE."""
+    """Channels whose variance's estimated grid error (stats[name]
+    ["grid_error"], relative, from grid_errors) is above GRID_TOLERANCE: the
+    three largest estimates, with the source each comes from."""
     bad = sorted(((s["grid_error"], name, s.get("grid_error_source", ""))
                   for name, s in stats.items()
                   if s.get("grid_error", 0.0) > GRID_TOLERANCE), reverse=True)
     if not bad:
         return []
-    e, name, src = bad[0]
     pem = p["pem"]
-    more = f" (and {len(bad) - 1} more channels above {100 * GRID_TOLERANCE:g} %)" \
-        if len(bad) > 1 else ""
-    better = ' or pem.grid = "adaptive"' if pem["grid"] != "adaptive" else ""
-    return [f"irregularity grid too coarse: the variance of {name} may be off by about "
-            f"{100 * e:.2g} % (estimated from its {src} bins; pem.n_irregularity = "
-            f"{pem['n_irregularity']}, pem.grid = \"{pem['grid']}\"){more}: raise "
+    worst = ", ".join(f"{name} by about {100 * e:.2g} % ({src} bins)" for e, name, src in bad[:3])
+    more = f" and {len(bad) - 3} more channels above {100 * GRID_TOLERANCE:g} %" \
+        if len(bad) > 3 else ""
+    better = ' or set pem.grid = "adaptive"' if pem["grid"] != "adaptive" else ""
+    return [f"irregularity grid too coarse (pem.n_irregularity = {pem['n_irregularity']}, "
+            f"pem.grid = \"{pem['grid']}\"): the estimated error of the variance of {worst}"
+            f"{more}; the estimate is rough per channel (docs/verification.md): raise "
             f"pem.n_irregularity{better}"]
 
 

@@ -134,6 +134,8 @@ def test_the_note_names_the_channel_and_the_size():
              "b": {"grid_error": 0.03, "grid_error_source": "alignment"}}
     notes = validity.irregularity_grid(p, stats)
     assert len(notes) == 1
-    assert "girder_mid_vertical_acc" in notes[0] and "21 %" in notes[0]
-    assert "vertical bins" in notes[0] and "1 more" in notes[0]
+    assert "girder_mid_vertical_acc by about 21 % (vertical bins)" in notes[0]
+    assert "b by about 3 % (alignment bins)" in notes[0] and " a " not in notes[0]
+    stats.update({c: {"grid_error": 0.05, "grid_error_source": "gauge"} for c in "cdef"})
+    assert "and 3 more channels above 2 %" in validity.irregularity_grid(p, stats)[0]
     assert validity.irregularity_grid(p, {"a": {"grid_error": 0.019}}) == []

@@ -238,7 +238,7 @@ def enabled_sources(p: dict) -> tuple:
 
 
 def grids(p: dict, speed: float) -> dict:
-    """Independent-source grids: track in Omega (log or linear), ground in w."""
+    """Independent-source grids: track in Omega (adaptive, log or linear), ground in w."""
     out = {}
     for s in enabled_sources(p):
         if s in TRACK:
