@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import shutil
 
-from railquake.fmus.build import build_all
+from railquake.fmus.build import build_all, fmu_layer
 from railquake.models.parameters import resolve
 
 from . import errors
@@ -19,7 +19,8 @@ from .system_fmu import system_command
 def build_command(args) -> int:
     """``railquake build-fmus [--scenario S] [--lanes N] --out DIR``: the
     three units as DIR/<Unit>.fmu and the scenario's SSP as DIR/<name>.ssp
-    (which holds the one-lane units, for a gravity run in another master);
+    (which holds the one-lane units, for a gravity run in another master),
+    each unit's line with the FMI layer it carries (fmus.native);
     with ``--system`` the coupled system as one FMU (master.system_fmu)."""
     if args.lanes < 1:
         raise InputError(f"--lanes must be at least 1 (got {args.lanes})")
@@ -36,7 +37,7 @@ def build_command(args) -> int:
         part = dest.with_name(dest.name + ".part")
         shutil.copyfile(path, part)
         part.replace(dest)
-        errors.say(f"{kind:10s} {dest}")
+        errors.say(f"{kind:10s} {dest}  [{fmu_layer(dest)}]")
     ssp = write_ssp(sc, out / f"{sc.name}.ssp")
     print(f"{'ssp':10s} {ssp}")
     return 0

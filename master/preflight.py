@@ -25,9 +25,11 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from railquake.models import resonances
+from railquake.models.analysis import analysis_window
 from railquake.models.parameters import ParameterError
 
-from .run import Plan, make_plan, output_times
+from .run import Plan, check_engine, make_plan, output_times
 from .scenario import Scenario
 from .user_vehicle import report_outline, require_cosim
 
@@ -69,9 +71,13 @@ def check_output_every(p: dict, duration: float, engine: str) -> None:
             "2 are needed; lower run.output_every")
 
 
-def validate(sc: Scenario, method: str, engine: str, dask: str | None = None) -> Plan:
-    """Every check of a run of ``sc`` that needs no file and no build; the
-    plan (ParameterError: one line naming the key or option, exit code 2)."""
+def validate(sc: Scenario, method: str, engine: str, dask: str | None = None,
+             build: bool = True) -> Plan | None:
+    """Every check of a run of ``sc`` that needs no file; the plan
+    (ParameterError: one line naming the key or option, exit code 2).
+    ``build`` false (``check``): where the plan's adaptive grids need
+    resonances that are not cached yet (models.resonances: the structure
+    would be built), the checks the plan makes without them, and None."""
     p = sc.params
     require_cosim(p, engine)
     if dask is not None:
@@ -80,5 +86,9 @@ def validate(sc: Scenario, method: str, engine: str, dask: str | None = None) ->
         check_dask(p["run"]["dask"], "run.dask")
     run = report_outline(p)
     check_output_every(p, run.duration, engine)
-    return make_plan(p, method, run, engine)
-
+    if build or not (method != "mcm" and resonances.needed(p)
+                     and resonances.cached(p) is None):
+        return make_plan(p, method, run, engine)
+    check_engine(p, engine)  # what make_plan checks (a PEM source is on: grids needed)
+    analysis_window(p, run.duration, output_times(p, run.duration, engine))
+    return None

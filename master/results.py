@@ -14,11 +14,13 @@ import fcntl
 import hashlib
 import os
 import re
+import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+from railquake.fmus.build import fmi_layer
 from railquake.models import analysis, safety, validity
 
 from .errors import InputError
@@ -166,8 +168,6 @@ def resume_source(out: Path, key: str) -> Path | None:
         raise ResumeError(f"{src} is from a different scenario, method or engine; rerun "
                           "without --resume to overwrite it")
     if src == out:
-        import shutil
-
         shutil.copyfile(out, part)
     return part
 
@@ -194,6 +194,8 @@ class ResultsFile:
                        kappa=plan.kappa, duration=plan.duration, n_samples=plan.n_samples,
                        n_pairs=plan.n_pairs, window_start=plan.window.start,
                        window_end=plan.window.end, window_rule=analysis.WINDOW_RULE)
+        # the FMI layer our units ran on (fmus.native), or none without FMUs
+        f.attrs["fmi_layer"] = "none" if engine == "monolithic" else fmi_layer().label
         f.attrs["seismic_formulation"] = scenario.params["seismic"]["formulation"]
         # m/s, inf: uniform ground motion (wave passage, docs/assumptions.md A26)
         f.attrs["seismic_apparent_velocity"] = float(
@@ -246,7 +248,7 @@ class ResultsFile:
         return [i for i in range(len(self.plan.batches)) if not done[i]]
 
     def write(self, index: int, out: dict) -> None:
-        """Store one finished batch (see run._process) and flag it done."""
+        """Store one finished batch (master.batch.run_batch) and flag it done."""
         raw = self.f["raw"]
         if "mean" in out:
             raw["mean"][:] = out["mean"]
@@ -338,6 +340,15 @@ class ResultsFile:
                 s["max_estimate"] = float(g.attrs["max_estimate"])
             if "mcm" in f and name in f["mcm"]:
                 s["mcm_max"] = float(f["mcm"][name]["max"][:].max())
+        plan = self.plan
+        if plan.n_pairs:  # the irregularity grids' estimated error (models.validity)
+            m = plan.window.mask(plan.time)
+            cbar = np.stack([f["raw/pem_contrib"][c][:, m].mean(axis=1)
+                             for c in range(len(plan.names))])
+            bins = {src: (w, dw, cbar[:, rows]) for src, (rows, w, dw) in plan.pem_bins.items()}
+            for name, e in zip(plan.names, validity.grid_errors(bins)):
+                if e is not None and name in stats:
+                    stats[name].update(grid_error=e[0], grid_error_source=e[1])
         notes = validity.check(self.plan.params, f.attrs["engine"], stats)
         f.attrs["valid"] = not notes
         f.attrs.create("validity", np.array(notes, dtype=h5py.string_dtype()))

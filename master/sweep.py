@@ -30,13 +30,13 @@ from tqdm import tqdm
 
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
-from . import errors
-from . import run as runs  # runs.execute, looked up at each case
+from . import errors, user_vehicle
 from .fmu_trial import try_user_fmu
 from .outpath import folder_out
 from .preflight import validate
-from .results import OutputLock, unreadable
-from .scenario import Scenario, _attach, load, to_toml
+from .results import OutputLock, partial_path, run_key, unreadable
+from .run import execute, executor_for
+from .scenario import Scenario, load, to_toml
 
 MANIFEST = "sweep.json"
 MANIFEST_VERSION = 1
@@ -133,7 +133,7 @@ def plan_cases(base: Scenario, sets: list[tuple[str, list]]) -> list[Case]:
             sec, _, name = k.partition(".")
             d.setdefault(sec, {})[name] = v
         try:
-            params = _attach(resolve(d), base.path.parent if base.path else None)
+            params = user_vehicle.attach(resolve(d), base.path.parent if base.path else None)
         except ParameterError as e:
             raise ParameterError(f"{e} (sweep case {case_label(values)})") from None
         # the stored values are the resolved ones (150 -> 150.0 for a float key),
@@ -211,8 +211,6 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
     """'missing', 'complete', 'partial' (same run, unfinished: the case file
     or, as a run leaves it, its ``.partial`` file next to it), 'other' (a
     file of a different run) or 'damaged: <why>' (not a readable file)."""
-    from .results import partial_path, run_key
-
     for f_path in (path, partial_path(path)):
         if not f_path.exists():
             continue
@@ -232,19 +230,21 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
 def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
               engine: str = "cosim", workers: int = 0, resume: bool = False,
               progress: bool = True, log=errors.say, dask=None) -> list[Case]:
+    """Every case of the study into ``out``, through one executor for all
+    of them (its workers, or its Dask connection, kept from case to case)."""
     cases = plan_cases(base, sets)
     # every case checked as `railquake check` does, before anything is written
-    lanes = [validate(c.scenario, method, engine, dask).lanes for c in cases]
+    plans = [validate(c.scenario, method, engine, dask) for c in cases]
     for p in {c.scenario.params["cosim"]["vehicle_fmu"]: c.scenario.params
               for c in cases}.values():
         try_user_fmu(p)  # each user FMU once, in a child process (master.fmu_trial)
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out / MANIFEST, what=f"the sweep folder {out}"):
-        return _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume,
+        return _run_cases(cases, plans, base, sets, out, method, engine, workers, resume,
                           progress, log, dask)
 
 
-def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, progress, log,
+def _run_cases(cases, plans, base, sets, out, method, engine, workers, resume, progress, log,
                dask) -> list[Case]:
     """The sweep, its folder locked (a second sweep on it is refused)."""
     states = [case_state(out / c.file, c.scenario, method, engine) if resume else "missing"
@@ -259,17 +259,21 @@ def _run_cases(cases, lanes, base, sets, out, method, engine, workers, resume, p
             raise ParameterError(f"--resume: {damaged[0].removeprefix('damaged: ')}; remove "
                                  "it or rerun without --resume")
     write_manifest(out, base, sets, cases, method, engine)
+    lanes = [plan.lanes for plan in plans]
     todo = [i for i, s in enumerate(states) if s != "complete"]
     bar = tqdm(total=sum(lanes), unit="lane", disable=not progress, dynamic_ncols=True,
                desc=f"sweep: {len(cases)} cases")
     bar.update(sum(lanes[i] for i in range(len(cases)) if i not in todo))
+    batches = max((len(plans[i].batches) for i in todo), default=1)
     try:
-        for i in todo:
-            c = cases[i]
-            bar.set_postfix_str(case_label(c.values))
-            runs.execute(c.scenario, method, engine, out / c.file, workers,
-                    resume=states[i] == "partial", progress=False, dask=dask)
-            bar.update(lanes[i])
+        with executor_for(workers, dask or base.params["run"]["dask"] or None,
+                          batches) as executor:
+            for i in todo:
+                c = cases[i]
+                bar.set_postfix_str(case_label(c.values))
+                execute(c.scenario, method, engine, out / c.file, workers,
+                        resume=states[i] == "partial", progress=False, executor=executor)
+                bar.update(lanes[i])
     finally:
         bar.close()
     if log:

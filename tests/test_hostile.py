@@ -403,6 +403,8 @@ def test_the_cost_model_gives_the_measured_paper_pem_within_2x():
     from railquake.master.scenario import load
 
     sc = load(ROOT / "scenarios" / "paper_7_1.toml")
+    for key in ("grid", "seismic_grid"):  # the same lanes, no resonances to compute
+        sc.params["pem"][key] = "linear"
     plan = validate(sc, "pem", "cosim")
     seconds, peak = run.estimate(plan, sc.params, "cosim", 2)
     assert len(plan.batches) == 12
@@ -436,7 +438,7 @@ def test_generated_scenario_values_are_one_line_and_exit_2_or_ok(tmp_path):
 
     keys = [(s, k) for s, t in DEFAULTS.items() for k in t]
     base = tomllib.loads(TINY.read_text())
-    base["pem"]["seismic_grid"] = "linear"  # (the adaptive one may build the structure)
+    base["pem"].update(grid="linear", seismic_grid="linear")  # (adaptive: resonances)
     unnamed = []
 
     @settings(max_examples=60, deadline=None, database=None,
@@ -458,7 +460,7 @@ def test_generated_scenario_values_are_one_line_and_exit_2_or_ok(tmp_path):
             if name not in line and sec not in line:
                 unnamed.append((key, value, line))
         else:
-            assert out.getvalue().strip().endswith(": ok")
+            assert out.getvalue().splitlines()[0].endswith(": ok")
 
     one()
     assert not unnamed, unnamed  # every refusal names its key (or its section)

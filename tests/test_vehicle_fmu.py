@@ -25,6 +25,7 @@ from railquake.master.cosim import CosimEngine
 from railquake.master.vehicle_instances import VehicleInstances
 from railquake.master.run import execute
 from railquake.master.scenario import load, to_toml
+from railquake.master.user_vehicle import attached
 from railquake.models import variants, vehicle
 from railquake.models.channels import VehicleChannels
 from railquake.models.parameters import resolve
@@ -92,8 +93,12 @@ def write_scenario(path: Path, fmu) -> Path:
 
 
 def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
-    # relative to the scenario file, as a user writes it
-    sc_user = load(write_scenario(tmp_path / "mine.toml", fmus[""]))
+    # the FMU named in the scenario file, as a user writes it; found and checked by
+    # the step between loading and running (load itself opens no FMU)
+    mine = load(write_scenario(tmp_path / "mine.toml", fmus[""]))
+    assert mine.params["cosim"]["vehicle_fmu"] == str(fmus[""])
+    sc_user = attached(mine)
+    assert mine.params["cosim"]["vehicle_fmu"] == str(fmus[""])  # not changed
     assert sc_user.params["cosim"]["vehicle_fmu"] == str(fmus[""].resolve())
     from railquake.master.cosim import CosimEngine
 
@@ -194,7 +199,7 @@ def run_tiny(tmp: Path, name: str, fmu="", **over) -> Path:
     d = tiny(**{**ONE_LANE, **over})
     d.setdefault("cosim", {})["vehicle_fmu"] = str(fmu)
     (tmp / f"{name}.toml").write_text(to_toml(d))
-    return execute(load(tmp / f"{name}.toml"), "pem", "cosim", tmp / f"{name}.h5",
+    return execute(attached(load(tmp / f"{name}.toml")), "pem", "cosim", tmp / f"{name}.h5",
                    workers=1, progress=False)
 
 
@@ -260,7 +265,7 @@ def test_relative_path_is_found_from_the_scenario(fmus, tmp_path):
     sub = tmp_path / "sub"
     sub.mkdir()
     rel = Path(os.path.relpath(fmus[""], sub))  # as a user writes it
-    sc = load(write_scenario(sub / "rel.toml", rel))
+    sc = attached(load(write_scenario(sub / "rel.toml", rel)))
     assert Path(sc.params["cosim"]["vehicle_fmu"]) == fmus[""].resolve()
 
 
