@@ -115,3 +115,25 @@ def test_resume_refuses_a_file_of_another_run(study, tmp_path):
     with pytest.raises(ParameterError, match="different scenario, method or engine"):
         sweep.run_sweep(load(TINY), other, out, "mean", "monolithic", workers=1,
                         resume=True, progress=False, log=None)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_every_case_runs_on_one_executor(tmp_path, monkeypatch, workers):
+    """The sweep makes one executor (this process, or a pool whose workers
+    stay from case to case) and hands it to every case's run."""
+    from railquake.master import executors
+
+    seen = []
+
+    def spy(sc, method, engine, path, workers=0, resume=False, progress=True, **kw):
+        seen.append(kw["executor"])  # the run itself is not the point here
+        return path
+
+    monkeypatch.setattr(sweep, "execute", spy)
+    sweep.run_sweep(load(TINY), [sweep.parse_set(s) for s in SETS], tmp_path / "s", "pem",
+                    "monolithic", workers=workers, progress=False, log=None)
+    assert len(seen) == 4 and all(e is seen[0] for e in seen)
+    # tiny.toml: two PEM batches per case
+    kind = executors.InProcess if executors.worker_count(workers, 2) == 1 \
+        else executors.ProcessPool
+    assert type(seen[0]) is kind
