@@ -133,7 +133,7 @@ def _dispatch(args) -> int:
         return compare_command(args)
     if cmd == "run":
         from .preflight import validate  # fmpy, h5py, scipy
-        from .run import run_command
+        from .run import run_command  # as preflight
 
         sc = _attached(load(args.scenario), args.engine)
         return run_command(args, sc, validate(sc, args.method, args.engine, args.dask))
@@ -161,7 +161,7 @@ def _attached(sc, engine: str):
     engine's own check (master.user_vehicle; fmpy and the cars' models)."""
     if not sc.params["cosim"]["vehicle_fmu"]:
         return sc
-    from .user_vehicle import attached, require_cosim
+    from .user_vehicle import attached, require_cosim  # fmpy: only for a user's FMU
 
     require_cosim(sc.params, engine)
     return attached(sc)

@@ -18,9 +18,8 @@ PACKAGES = ("models", "fmus", "master")
 # ones that most commands never need (each such import carries its reason)
 LATE = {"distributed", "matplotlib", "libcosimpy", "pythonfmu"}
 # modules another change owns, whose imports are theirs to move (issue 23:
-# the FMI layer's rewrite of the slave base and the unit build)
-OWNED_ELSEWHERE = {"fmus/base.py", "fmus/build.py", "master/fmu_unit.py",
-                   "models/excitation/grids.py"}
+# the FMI layer's slave base, the unit build and the FMI calls)
+OWNED_ELSEWHERE = {"fmus/base.py", "fmus/build.py", "master/fmu_unit.py"}
 
 
 def _inner_imports(path: Path):
