@@ -83,6 +83,8 @@ def test_adaptive_bins_resolve_a_resonance_however_narrow():
 def test_linear_grid_is_the_default_and_adaptive_needs_no_option_elsewhere():
     p = defaults()
     assert p["pem"]["seismic_grid"] == "linear"
+    p["pem"]["sources"] = ("seismic_y", "seismic_z")  # the track's adaptive default reads
+    # the paper case's resonance record (a build of its modal reduction on a fresh machine)
     g = ex.grids(p, 300 / 3.6)["seismic_y"]
     assert np.allclose(np.diff(g.k), g.dk[0]) and g.k[0] == pytest.approx(g.dk[0] / 2)
 
@@ -147,7 +149,8 @@ def test_validity_flags_a_linear_grid_coarser_than_a_structure_mode():
         notes = validity.seismic_grid(p)
         assert bool(notes) == flagged, (n, kind, notes)
         assert not notes or ("pem.n_seismic >= 101" in notes[0] and "5.18 Hz" in notes[0])
-    p["pem"]["combine"] = "paper"  # its common grid: 16 bins over 0.33-83.3 Hz
+    # the combined form's common grid: 16 bins over 0.33-83.3 Hz
+    p["pem"].update(combine="paper", n_irregularity=16)
     notes = validity.seismic_grid(p)
     assert notes and "pem.n_irregularity = 16 gives 5.188 Hz bins" in notes[0]
     assert 'pem.combine = "independent"' in notes[0]
