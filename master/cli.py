@@ -11,8 +11,6 @@ import json
 import sys
 from pathlib import Path
 
-from railquake.models import resonances
-
 from . import errors
 from .errors import InputError  # noqa: F401 - raised by the commands (exit code 2)
 from .scenario import load
@@ -62,8 +60,12 @@ def _parser() -> argparse.ArgumentParser:
     ssd.add_argument("scenario")
     ssd.add_argument("--out", help="output .ssp file")
 
-    chk = sub.add_parser("check", help="validate a scenario file")
+    chk = sub.add_parser("check", help="validate a scenario file: it passes exactly what "
+                         "`run` with the same --method, --engine and --dask accepts")
     chk.add_argument("scenario")
+    chk.add_argument("--method", choices=("mean", "pem", "mcm", "all"), default="pem")
+    chk.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim")
+    _dask_option(chk)
     _study_parsers(sub)
     return ap
 
@@ -130,9 +132,11 @@ def _dispatch(args) -> int:
 
         return compare_command(args)
     if cmd == "run":
-        from .run import run_command  # fmpy, h5py, scipy
+        from .preflight import validate  # fmpy, h5py, scipy
+        from .run import run_command  # as preflight
 
-        return run_command(args)
+        sc = _attached(load(args.scenario), args.engine)
+        return run_command(args, sc, validate(sc, args.method, args.engine, args.dask))
     if cmd == "sweep":
         from .sweep import sweep_command  # fmpy, h5py, scipy
 
@@ -152,16 +156,27 @@ def _dispatch(args) -> int:
     raise AssertionError(cmd)
 
 
-def _check(args) -> int:
-    sc = load(args.scenario)
-    if sc.params["cosim"]["vehicle_fmu"]:
-        # its check against the vehicle interface needs fmpy and the cars' models
-        from .user_vehicle import attached
+def _attached(sc, engine: str):
+    """The scenario with its user's vehicle FMU (if any) checked, after the
+    engine's own check (master.user_vehicle; fmpy and the cars' models)."""
+    if not sc.params["cosim"]["vehicle_fmu"]:
+        return sc
+    from .user_vehicle import attached, require_cosim  # fmpy: only for a user's FMU
 
-        attached(sc)
+    require_cosim(sc.params, engine)
+    return attached(sc)
+
+
+def _check(args) -> int:
+    """What `run` checks before it starts, with the same options
+    (master.preflight.validate), except that on a cold cache the adaptive
+    frequency grids are not placed (their resonances need the structure)."""
+    from .preflight import validate  # fmpy, h5py, scipy
+
+    sc = _attached(load(args.scenario), args.engine)
+    plan = validate(sc, args.method, args.engine, args.dask, build=False)
     print(f"{args.scenario}: ok")
-    if resonances.needed(sc.params) and resonances.cached(sc.params) is None:
-        # check never builds the structure (the run computes the record once)
+    if plan is None:
         print("the adaptive frequency grids will be placed when the run starts (the "
               "resonances they need are not in the cache yet: the run computes them once)")
     return 0

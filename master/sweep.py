@@ -28,13 +28,14 @@ from pathlib import Path
 import h5py
 from tqdm import tqdm
 
-from railquake.models.outline import outline
 from railquake.models.parameters import DEFAULTS, ParameterError, resolve
 
 from . import errors, user_vehicle
+from .fmu_trial import try_user_fmu
 from .outpath import folder_out
-from .results import partial_path, run_key
-from .run import execute, executor_for, make_plan
+from .preflight import validate
+from .results import OutputLock, partial_path, run_key, unreadable
+from .run import execute, executor_for
 from .scenario import Scenario, load, to_toml
 
 MANIFEST = "sweep.json"
@@ -208,8 +209,8 @@ def read_manifest(folder: Path) -> dict:
 # ------------------------------------------------------------------ running
 def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
     """'missing', 'complete', 'partial' (same run, unfinished: the case file
-    or, as a run leaves it, its ``.partial`` file next to it) or 'other' (a
-    file of a different run)."""
+    or, as a run leaves it, its ``.partial`` file next to it), 'other' (a
+    file of a different run) or 'damaged: <why>' (not a readable file)."""
     for f_path in (path, partial_path(path)):
         if not f_path.exists():
             continue
@@ -220,8 +221,9 @@ def case_state(path: Path, scenario: Scenario, method: str, engine: str) -> str:
                 if f_path == path and bool(f.attrs.get("complete")):
                     return "complete"
                 return "partial"
-        except OSError:
-            return "other"
+        except OSError as e:
+            return f"damaged: {f_path} is not a readable HDF5 results file " \
+                f"({unreadable(f_path, e)})"
     return "missing"
 
 
@@ -231,10 +233,20 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
     """Every case of the study into ``out``, through one executor for all
     of them (its workers, or its Dask connection, kept from case to case)."""
     cases = plan_cases(base, sets)
-    for c in cases:
-        user_vehicle.require_cosim(c.scenario.params, engine)
+    # every case checked as `railquake check` does, before anything is written
+    plans = [validate(c.scenario, method, engine, dask) for c in cases]
+    for p in {c.scenario.params["cosim"]["vehicle_fmu"]: c.scenario.params
+              for c in cases}.values():
+        try_user_fmu(p)  # each user FMU once, in a child process (master.fmu_trial)
     out.mkdir(parents=True, exist_ok=True)
-    write_manifest(out, base, sets, cases, method, engine)
+    with OutputLock(out / MANIFEST, what=f"the sweep folder {out}"):
+        return _run_cases(cases, plans, base, sets, out, method, engine, workers, resume,
+                          progress, log, dask)
+
+
+def _run_cases(cases, plans, base, sets, out, method, engine, workers, resume, progress, log,
+               dask) -> list[Case]:
+    """The sweep, its folder locked (a second sweep on it is refused)."""
     states = [case_state(out / c.file, c.scenario, method, engine) if resume else "missing"
               for c in cases]
     if resume:
@@ -242,7 +254,11 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
         if bad:
             raise ParameterError(f"{out / bad[0]} is from a different scenario, method or "
                                  "engine; rerun without --resume to overwrite it")
-    plans = [make_plan(c.scenario.params, method, outline(c.scenario.params)) for c in cases]
+        damaged = [s for s in states if s.startswith("damaged")]
+        if damaged:
+            raise ParameterError(f"--resume: {damaged[0].removeprefix('damaged: ')}; remove "
+                                 "it or rerun without --resume")
+    write_manifest(out, base, sets, cases, method, engine)
     lanes = [plan.lanes for plan in plans]
     todo = [i for i, s in enumerate(states) if s != "complete"]
     bar = tqdm(total=sum(lanes), unit="lane", disable=not progress, dynamic_ncols=True,
@@ -269,7 +285,7 @@ def run_sweep(base: Scenario, sets, out: Path, method: str = "pem",
 def sweep_command(args) -> int:
     base = load(args.scenario)
     sets = [parse_set(s) for s in args.set or []]
-    out = folder_out(args.out, f"results/{base.name}_sweep")
+    out = folder_out(args.out, f"results/{base.name}_sweep", make=False)
     t0 = time.perf_counter()
     try:
         run_sweep(base, sets, out, args.method, args.engine, args.workers, args.resume,
