@@ -134,8 +134,9 @@ def _structure_modal_data(system):
     return w, zeta, phi.T @ full.seismic
 
 
-def _car_modal_data(c: dict, r0: float):
-    """(w, zeta, Phi^T M iota) of a car's carbody and bogies on rigid track."""
+def car_rigid_track_modes(c: dict, r0: float):
+    """(w rad/s, zeta, V M-orthonormal, M) of a car's carbody and bogies on
+    rigid track (wheelsets held), lowest first."""
     Ks, Cs = vehicle.suspension_matrices(c, r0)
     b = np.arange(15)
     K, C = Ks[np.ix_(b, b)], Cs[np.ix_(b, b)]
@@ -143,6 +144,12 @@ def _car_modal_data(c: dict, r0: float):
     w2, V = sla.eigh(K, M)  # M-orthonormal
     w = np.sqrt(np.abs(w2))
     zeta = np.einsum("im,im->m", V, C @ V) / (2 * np.maximum(w, 1e-12))
+    return w, zeta, V, M
+
+
+def _car_modal_data(c: dict, r0: float):
+    """(w, zeta, Phi^T M iota) of a car's carbody and bogies on rigid track."""
+    w, zeta, V, M = car_rigid_track_modes(c, r0)
     iota = np.zeros((15, 2))
     for i, name in enumerate(vehicle.FREE_NAMES[:15]):
         iota[i] = (name.endswith("_y"), name.endswith("_z"))

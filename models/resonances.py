@@ -35,12 +35,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 
-from . import vehicle
 from .cache_dir import CACHE
 from .channels import bridge_points, point_matrix
-from .modes import seismic_resonances
+from .modes import car_rigid_track_modes, seismic_resonances
 from .moving_contacts import start_positions, wheelset_inertia
 from .parameters import GROUND_SOURCES, TRACK_SOURCES
 from .reduced import ReducedStructure
@@ -125,13 +123,7 @@ def compute(p: dict, log=None) -> dict:
 def car_modes(c: dict, r0: float) -> list:
     """[f Hz, zeta] of every mode of a car's carbody and bogies on rigid
     track (wheelsets held), lowest first."""
-    Ks, Cs = vehicle.suspension_matrices(c, r0)
-    b = np.arange(15)
-    K, C = Ks[np.ix_(b, b)], Cs[np.ix_(b, b)]
-    M = vehicle.free_mass(c)[np.ix_(b, b)]
-    w2, V = sla.eigh(K, M)  # M-orthonormal
-    w = np.sqrt(np.abs(w2))
-    zeta = np.einsum("im,im->m", V, C @ V) / (2 * np.maximum(w, 1e-12))
+    w, zeta, _, _ = car_rigid_track_modes(c, r0)
     return [[float(f), float(z)] for f, z in zip(w / (2 * np.pi), zeta)]
 
 
