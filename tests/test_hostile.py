@@ -441,7 +441,7 @@ def test_generated_scenario_values_are_one_line_and_exit_2_or_ok(tmp_path):
     base["pem"].update(grid="linear", seismic_grid="linear")  # (adaptive: resonances)
     unnamed = []
 
-    @settings(max_examples=60, deadline=None, database=None,
+    @settings(max_examples=60, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
     @given(st.sampled_from(keys), _values())
     def one(key, value):
