@@ -179,7 +179,7 @@ def exchanged(names, lanes: int, excited: dict, idle) -> list:
     models.excitation.excited_sources) is 0.0 at every instant, and so is
     every value of an idle lane (``idle``: no excitation and no gravity: its
     state stays at rest).  A value left out stays at its start value, 0, in
-    the unit that takes it (docs/performance.md, "Values left out")."""
+    the unit that takes it (docs/performance.md, "The FMU boundary")."""
     out = []
     for n in names:
         lane = nm.lane_of(n, lanes)
