@@ -229,11 +229,19 @@ def _closed_stdout(argv, cwd) -> subprocess.CompletedProcess:
 def test_closed_stdout_is_not_a_failure(tmp_path, results):
     """`railquake ... | head -1`: the reader went away; the work is done
     anyway, exit 0, nothing on stderr (no BrokenPipeError)."""
+    tiny = ROOT / "tests" / "data" / "tiny.toml"
     for argv in (["check", QUICK], ["compare", results, results, "--no-plots", "--out",
-                                    tmp_path / "cmp"]):
+                                    tmp_path / "cmp"],
+                 ["report", results, "--out", tmp_path / "rep"],
+                 ["run", tiny, "--method", "mean", "--engine", "monolithic", "--quiet",
+                  "--out", tmp_path / "run.h5"],
+                 ["sweep", tiny, "--method", "mean", "--engine", "monolithic", "--quiet",
+                  "--set", "train.speed_kmh=250,300", "--out", tmp_path / "sw"]):
         p = _closed_stdout(argv, tmp_path)
         assert p.returncode == 0 and p.stderr == "", (argv, p.stderr)
     assert (tmp_path / "cmp" / "compare.csv").exists()
+    assert (tmp_path / "rep" / "summary.md").exists() and (tmp_path / "run.h5").exists()
+    assert len(list((tmp_path / "sw").glob("*.h5"))) == 2
 
 
 def test_exit_code_table():
