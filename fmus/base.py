@@ -40,6 +40,10 @@ from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Status
 from pythonfmu import Integer, Real, String
 
+from .common import scenario_params
+from .interface import lane as lane_name
+from .protocol import PARAMETERS, overrides, start_value
+
 C, V, I = Fmi2Causality, Fmi2Variability, Fmi2Initial
 CONFIG = "railquake_fmu.json"
 
@@ -121,8 +125,6 @@ class VectorSlave(Fmi2Slave):
 
     def lane_block(self, names, **kw) -> np.ndarray:
         """Declare a Real per (name, lane); returns indices (len(names), lanes)."""
-        from .interface import lane as lane_name
-
         idx = [[self.real(lane_name(n, l, self.lanes), **kw) for l in range(self.lanes)]
                for n in names]
         return np.array(idx, dtype=int).reshape(len(names), self.lanes)
@@ -131,9 +133,6 @@ class VectorSlave(Fmi2Slave):
         """Declare the unit's parameters of the protocol (fmus.protocol:
         PARAMETERS[kind]) with start values from the build scenario p0 (TOML
         ``text``)."""
-        from .interface import lane as lane_name
-        from .protocol import PARAMETERS, start_value
-
         self.kind = kind
         declare = {"real": lambda n, par, v: self.real(n, C.parameter, V.fixed, unit=par.unit,
                                                        start=v, description=par.description),
@@ -165,9 +164,6 @@ class VectorSlave(Fmi2Slave):
         """The resolved parameters the unit builds its model from: its
         ``scenario`` text with its scalar parameters (and ``extra``
         {(section, key): value}) as overrides."""
-        from .common import scenario_params
-        from .protocol import overrides
-
         over = overrides(self.kind, self.parameter)
         over.update(extra or {})
         return scenario_params(self.parameter("scenario"), over)

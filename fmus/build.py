@@ -22,14 +22,21 @@ build-fmus`` (master.build_fmus) copies them out.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
 import shutil
 import tempfile
+import tomllib
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
+
+from pythonfmu import FmuBuilder
+
+from railquake.models.parameters import resolve
+from railquake.models.system import CACHE, System
 
 from . import native
 from .base import CONFIG, reference_whitespace
@@ -41,8 +48,6 @@ UNITS = {"vehicle": ("railquake_vehicle.py", "TrainVehicle"),
 
 
 def fmu_cache() -> Path:
-    from railquake.models.system import CACHE
-
     return CACHE / "fmus"
 
 
@@ -118,8 +123,6 @@ def _one_builder(dest: Path):
     recorded SHA-256 are always written by the same builder.  The lock file
     stays (removing it could let a third builder lock a new file while the
     second still holds the old one)."""
-    import fcntl
-
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(dest.with_name(dest.name + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
     try:
@@ -133,8 +136,6 @@ def _build(kind: str, scenario_text: str, lanes: int, variant: str, dest: Path, 
            layer: native.Layer) -> None:
     """Build the unit with pythonfmu, with our FMI layer in place of its
     binary, and put it at ``dest`` atomically."""
-    from pythonfmu import FmuBuilder
-
     script = ROOT / "fmus" / "units" / UNITS[kind][0]
     with tempfile.TemporaryDirectory(prefix="railquake_fmu_") as tmp:
         cfg = Path(tmp) / CONFIG
@@ -162,11 +163,6 @@ def _reduced_structure(scenario_text: str, log) -> list:
     """The modal reduction of the scenario's structure as a file for the
     unit's resources (built into the cache first if needed); none for the
     full FE structure."""
-    import tomllib
-
-    from railquake.models.parameters import resolve
-    from railquake.models.system import System
-
     p = resolve(tomllib.loads(scenario_text) if scenario_text.strip() else {})
     if p["solver"]["structure"] != "modal":
         return []

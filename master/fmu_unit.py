@@ -12,6 +12,7 @@ from xml.etree.ElementTree import iterparse
 
 import numpy as np
 from fmpy import extract
+from fmpy.logging import addLoggerProxy
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
                        fmi2ValueReference)
@@ -156,8 +157,6 @@ class FmuUnit:
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         cb.componentEnvironment = token
         try:
-            from fmpy.logging import addLoggerProxy
-
             addLoggerProxy(ctypes.byref(cb))
         except Exception:  # noqa: BLE001 - the proxy only formats varargs
             pass

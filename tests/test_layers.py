@@ -17,9 +17,6 @@ PACKAGES = ("models", "fmus", "master")
 # what may be imported inside a function: optional dependencies, and heavy
 # ones that most commands never need (each such import carries its reason)
 LATE = {"distributed", "matplotlib", "libcosimpy", "pythonfmu"}
-# modules another change owns, whose imports are theirs to move (issue 23:
-# the FMI layer's slave base, the unit build and the FMI calls)
-OWNED_ELSEWHERE = {"fmus/base.py", "fmus/build.py", "master/fmu_unit.py"}
 
 
 def _inner_imports(path: Path):
@@ -47,8 +44,6 @@ def test_imports_inside_functions_are_for_optional_or_heavy_dependencies():
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             rel = path.relative_to(ROOT).as_posix()
-            if rel in OWNED_ELSEWHERE:
-                continue
             for line, name, reason in _inner_imports(path):
                 late = any(name == m or name.startswith(m + ".") for m in LATE) \
                     or rel == "master/cli.py"  # a command's module, when it runs
