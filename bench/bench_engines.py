@@ -10,11 +10,13 @@ B  the same batch of lanes through the FMUs and the monolithic engine, on
    the quick and the paper case, with their ratio and the co-simulation's
    worst MV and SD errors against the monolithic run (bench/coupling_study.py).
 quick       `railquake run scenarios/quick.toml` (PEM, FMUs) end to end.
+quick-one-worker  the same PEM in one process, through the FMUs and through
+            the monolithic engine, one after the other, and their ratio.
 paper-pem   the paper case PEM with 200 frequencies through the FMUs, the
             paper's combined form and independent sources (long;
             ``--combine paper`` or ``--combine independent`` runs one).
-paper-mcm   one batch of MCM samples of the paper case: seconds per sample and
-            the extrapolation to 1500 samples.
+paper-mcm   one batch of MCM samples of the paper case (64, or --samples): seconds
+            per sample and the extrapolation to 1500 samples.
 scaling     time against frequencies, samples and spans (three points each).
 mono        the monolithic engine on the quick case, 41 lanes, whole run
             (wall and CPU time, peak memory).
@@ -73,6 +75,7 @@ from railquake.models.system import System  # noqa: E402
 from coupling_study import worst_errors  # noqa: E402  (bench/ is on sys.path)
 
 OUT = ROOT / "results" / "bench"
+SAMPLES = None  # --samples
 
 
 def peak_mb() -> float:
@@ -97,7 +100,9 @@ def pem_batch(p, n_lanes: int, mean: bool = False):
 
 def report(label, **kv):
     kv = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in kv.items()}
-    print(json.dumps({"case": label, **kv}), flush=True)
+    print(json.dumps({"case": label, **kv, "load_1min": round(os.getloadavg()[0], 2)}),
+          flush=True)
+    return kv
     return kv
 
 
@@ -203,6 +208,18 @@ def part_quick():
     run_end_to_end("quick PEM cosim (make run)", scenario("scenarios/quick.toml"))
 
 
+def part_quick_one_worker():
+    """make run's PEM in one process (set-up included), through the FMUs and
+    through the monolithic engine, one after the other: issue 21's whole-run
+    ratio."""
+    walls = {}
+    for engine in ("cosim", "monolithic"):
+        r = run_end_to_end(f"quick PEM {engine}, one worker", scenario("scenarios/quick.toml"),
+                           engine=engine, workers=1)
+        walls[engine] = r["wall_s"]
+    report("quick PEM one worker, FMUs / monolithic", ratio=walls["cosim"] / walls["monolithic"])
+
+
 def lanes_per_worker(p, workers: int = 2, most: int | None = None) -> int:
     """Lanes per batch that give every worker the same number of equal
     batches (each batch pays the same fixed per-step work), at most ``most``
@@ -223,6 +240,7 @@ def part_paper_pem(combines=("paper", "independent")):
 
 
 def part_paper_mcm(n=64):
+    n = SAMPLES or n
     p = params("scenarios/paper_7_1.toml")
     lanes, grav = lanes_of(Batch("mcm", False, samples=(0, n)))
     p["run"]["lanes"] = n
@@ -537,7 +555,8 @@ def part_user_vehicle(path="scenarios/quick.toml"):
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
          "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
-         "marshal": part_marshal, "user-vehicle": part_user_vehicle}
+         "marshal": part_marshal, "quick-one-worker": part_quick_one_worker,
+         "user-vehicle": part_user_vehicle}
 
 
 def main() -> None:
@@ -548,7 +567,11 @@ def main() -> None:
     ap.add_argument("--chunk", type=int,
                     help="values per fmi2GetReal / fmi2SetReal call of the master "
                          "(master.fmu_unit.CHUNK; default: its value)")
+    ap.add_argument("--samples", type=int,
+                    help="paper-mcm: samples in its one batch (default 64)")
     args = ap.parse_args()
+    global SAMPLES
+    SAMPLES = args.samples
     if args.chunk:
         fmu_unit.CHUNK = args.chunk
     for name in args.part or ["A", "B", "quick"]:
