@@ -14,9 +14,11 @@ read back by ``fmu_layer``).
 
 Built FMUs are kept in a cache (``~/.cache/railquake/fmus``, or
 ``$RAILQUAKE_CACHE/fmus``) under a key of the source code, the resolved
-scenario, the lane count, the variant and the FMI layer (its C source,
-compiler and Python ABI), so a stale FMU is never reused and
-``railquake run`` and ``railquake build-fmus`` share them; processes that
+scenario text the unit is built with and carries (the master leaves out
+``cosim.vehicle_fmu``, which no unit reads), the lane count, the variant
+and the FMI layer (its C source, compiler and Python ABI), so a stale FMU
+is never reused and ``railquake run`` and ``railquake build-fmus`` share
+them; processes that
 need the same unit at once build it once (a lock file beside it).  ``railquake
 build-fmus`` (master.build_fmus) copies them out.
 """
@@ -230,6 +232,8 @@ def _finish(built: Path, out: Path, layer: native.Layer) -> None:
 
 
 def build_all(scenario_text: str, lanes: int = 1, out_dir=None,
-              variant: str = "ice3_23dof", log=None) -> dict:
+              variant: str = "ice3_23dof", log=None, kinds=None) -> dict:
+    """{kind: path} of the units ``kinds`` (default: all three, in UNITS
+    order), each built now if needed (build_unit)."""
     return {kind: build_unit(kind, scenario_text, lanes, out_dir, variant, log)
-            for kind in UNITS}
+            for kind in UNITS if kinds is None or kind in kinds}

@@ -5,21 +5,24 @@ from __future__ import annotations
 
 import shutil
 
-from railquake.fmus.build import build_all, fmu_layer
+from railquake.fmus.build import fmu_layer
 from railquake.models.parameters import resolve
 
 from . import errors
 from .errors import InputError
 from .outpath import folder_out
-from .scenario import Scenario, load, to_toml
+from .scenario import Scenario, load
 from .ssp import write_ssp
 from .system_fmu import system_command
+from .user_vehicle import KEY, attached, fmu_path, unit_paths
 
 
 def build_command(args) -> int:
     """``railquake build-fmus [--scenario S] [--lanes N] --out DIR``: the
-    three units as DIR/<Unit>.fmu and the scenario's SSP as DIR/<name>.ssp
-    (which holds the one-lane units, for a gravity run in another master),
+    three units as DIR/<Unit>.fmu (a user's vehicle FMU, ``cosim.vehicle_fmu``,
+    copied in place of the built-in vehicle, which is then not built) and
+    the scenario's SSP as DIR/<name>.ssp (which holds the one-lane units,
+    for a gravity run in another master),
     each unit's line with the FMI layer it carries (fmus.native);
     with ``--system`` the coupled system as one FMU (master.system_fmu)."""
     if args.lanes < 1:
@@ -28,16 +31,18 @@ def build_command(args) -> int:
     if getattr(args, "system", False):
         return system_command(args)
 
-    sc = load(args.scenario) if args.scenario else Scenario(None, "", resolve({}))
+    # a user's vehicle FMU found and checked; it is copied, the built-in vehicle not built
+    sc = attached(load(args.scenario)) if args.scenario else Scenario(None, "", resolve({}))
     p = sc.params
-    paths = build_all(to_toml(p), args.lanes, None, p["train"]["vehicle_model"], log=errors.say)
+    paths = unit_paths(p, args.lanes, None, log=errors.say)
     out = args.out
     for kind, path in paths.items():
         dest = out / path.name
         part = dest.with_name(dest.name + ".part")
         shutil.copyfile(path, part)
         part.replace(dest)
-        errors.say(f"{kind:10s} {dest}  [{fmu_layer(dest)}]")
+        what = KEY if kind == "vehicle" and fmu_path(p) else fmu_layer(dest)
+        errors.say(f"{kind:10s} {dest}  [{what}]")
     ssp = write_ssp(sc, out / f"{sc.name}.ssp")
     print(f"{'ssp':10s} {ssp}")
     return 0

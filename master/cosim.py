@@ -28,14 +28,12 @@ import numpy as np
 
 from railquake.fmus import interface as nm
 from railquake.fmus import protocol
-from railquake.fmus.build import build_all
 from railquake.models.excitation import enabled_sources, excited_sources
 from railquake.models.ground import vehicle_takes_ground
 from railquake.models.recorder import Recorder
 
 from . import user_vehicle
 from .fmu_unit import FmuUnit, UnitError, UnitFile
-from .scenario import to_toml
 from .vehicle_instances import VehicleInstances
 
 FMU_DIR = None  # the FMU cache of fmus.build (~/.cache/railquake/fmus)
@@ -102,12 +100,12 @@ class CosimEngine:
         self.lanes = user_vehicle.unit_lanes(p)  # one: a user's FMU lane by lane
         # a user's one-lane FMU instantiated once per lane (master.vehicle_instances)
         self.per_lane = bool(self.user_vehicle) and self.lanes > 1
-        self.text = to_toml(p)
-        self.paths = build_all(self.text, self.lanes, fmu_dir, p["train"]["vehicle_model"],
-                               log)
         if self.user_vehicle:  # checked again here (user_vehicle.attached checks it first)
             user_vehicle.check(self.user_vehicle, p)
-            self.paths["vehicle"] = self.user_vehicle
+        # the units' scenario text (without cosim.vehicle_fmu), their cache key
+        self.text = user_vehicle.units_text(p)
+        # the user's FMU as the vehicle: the built-in vehicle unit is not built
+        self.paths = user_vehicle.unit_paths(p, self.lanes, fmu_dir, log)
         # canonical order (as the monolithic), without those a user's FMU lacks
         self.channels = user_vehicle.report_outline(p).channels
         self._files = {}  # UnitFile per kind, read once for all the engine's batches

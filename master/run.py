@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from railquake.fmus.build import build_all
 from railquake.models import excitation as ex
 from railquake.models import safety
 from railquake.models.analysis import Window, analysis_window
@@ -35,7 +34,7 @@ from .fmu_trial import try_user_fmu
 from .outpath import file_out
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
-from .scenario import Scenario, load, to_toml
+from .scenario import Scenario, load
 from .summary import print_summary
 
 
@@ -151,8 +150,8 @@ def prepare_engine(engine: str, p: dict, log=None) -> None:
     """What the workers would otherwise each build side by side, once, before
     they start: the FMUs (cosim) and the modal reduction in the cache."""
     if engine == "cosim":
-        build_all(to_toml(p), user_vehicle.unit_lanes(p), None, p["train"]["vehicle_model"],
-                  log)
+        # the built-in vehicle unit not with a user's FMU (master.user_vehicle)
+        user_vehicle.unit_paths(p, user_vehicle.unit_lanes(p), None, log)
     if p["solver"]["structure"] == "modal":
         System(p, log)
 

@@ -48,11 +48,11 @@ from xml.sax.saxutils import escape
 from fmpy import read_model_description
 
 from railquake.fmus import protocol
-from railquake.fmus.build import build_all
 
+from . import user_vehicle
 from .cosim import enter_initialization
 from .fmu_unit import FmuUnit
-from .scenario import Scenario, load, to_toml
+from .scenario import Scenario, load
 
 from .outpath import file_out
 
@@ -107,8 +107,9 @@ def connections(units: dict) -> list:
 
 
 def _scenario(scenario):
-    """A master.scenario.Scenario from itself or a scenario file path."""
-    return scenario if isinstance(scenario, Scenario) else load(scenario)
+    """A master.scenario.Scenario from itself or a scenario file path (its
+    user's vehicle FMU, if any, found and checked: master.user_vehicle)."""
+    return scenario if isinstance(scenario, Scenario) else user_vehicle.attached(load(scenario))
 
 
 def setup_values(sc) -> dict:
@@ -253,10 +254,12 @@ def write_ssp(scenario, out_path) -> Path:
 def _write(sc, out: Path):
     """write_ssp, also returning a summary {connections, parameters, stop, step}."""
     p = sc.params
-    # the resolved scenario: the same units (and cache key) as build-fmus and run
-    paths = build_all(to_toml(p), 1, None, p["train"]["vehicle_model"])
+    # the same units (and cache keys) as build-fmus and run; a user's vehicle FMU
+    # in place of the built-in unit (master.user_vehicle)
+    paths = user_vehicle.unit_paths(p, 1)
     units = {kind: Unit(kind, paths[kind]) for kind in COMPONENTS}
-    params = setup_values(sc)
+    # a user's vehicle without the ground input declares none of its parameters
+    params = {k: protocol.for_unit(v, units[k].vars) for k, v in setup_values(sc).items()}
     veh, st, duration = handover_values(units, params)
     params["structure"].update(veh)
     params["excitation"].update(st)

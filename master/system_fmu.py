@@ -69,14 +69,13 @@ from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescri
 
 from railquake.fmus import interface as nm
 from railquake.fmus import protocol
-from railquake.fmus.build import build_all
 from railquake.models.excitation import LANE_KEYS, lane_table
 from railquake.models.parameters import ParameterError
 
-from . import errors, ssp
+from . import errors, ssp, user_vehicle
 from .cosim import enter_initialization, link, static_state
 from .fmu_unit import FmuUnit
-from .scenario import load, to_toml
+from .scenario import load
 
 FMU_DIR = None  # the FMU cache of fmus.build
 # components in the order the container enters and exits initialization
@@ -113,9 +112,13 @@ def build_system_fmu(scenario, lanes: int = 1, out_dir="build/fmus", fmu_dir=FMU
     if int(lanes) < 1:
         raise ValueError(f"lanes must be at least 1 (got {lanes})")
     lanes = int(lanes)
-    # the resolved scenario: the units (and cache keys) of build-fmus and run
-    paths = build_all(to_toml(sc.params), lanes, fmu_dir, sc.params["train"]["vehicle_model"],
-                      log)
+    if lanes > 1 and user_vehicle.fmu_path(sc.params):
+        raise ParameterError(f"{user_vehicle.KEY}: a user's vehicle FMU has one lane, so the "
+                             f"system FMU holds it for one lane only: use --lanes 1 (got "
+                             f"{lanes})")
+    # the units (and cache keys) of build-fmus and run; a user's vehicle FMU in
+    # place of the built-in unit (master.user_vehicle)
+    paths = user_vehicle.unit_paths(sc.params, lanes, fmu_dir, log)
     units = {kind: ssp.Unit(kind, paths[kind]) for kind in COMPONENTS}
     values, duration = start_values(sc, units, lanes)
     step = float(sc.params["cosim"]["step"])
@@ -132,6 +135,8 @@ def start_values(sc, units: dict, lanes: int):
     structure's calculated duration."""
     values = protocol.setup_values(sc.params, sc.text, "external", [1] * lanes,
                                    lane_table(lanes))
+    # a user's vehicle without the ground input declares none of its parameters
+    values = {k: protocol.for_unit(v, units[k].vars) for k, v in values.items()}
     veh, st, duration = ssp.handover_values(units, values)
     values["structure"].update(veh)
     values["excitation"].update(st)
@@ -328,7 +333,7 @@ def system_command(args) -> int:
         raise ParameterError("build-fmus --system needs --scenario (the scenario it couples)")
     if args.lanes < 1:
         raise ParameterError(f"--lanes must be at least 1 (got {args.lanes})")
-    sc = load(args.scenario)
+    sc = user_vehicle.attached(load(args.scenario))  # a user's vehicle FMU found, checked
     path = build_system_fmu(sc, args.lanes, args.out, log=errors.say)
     print(f"system     {path} ({args.lanes} lane{'s' if args.lanes > 1 else ''}, "
           f"{sc.name}; docs/ssp.md)")

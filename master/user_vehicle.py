@@ -16,6 +16,11 @@ place of the built-in vehicle unit.
   every lane as a one-lane co-simulation of its own (master.cosim.CosimEngine,
   with one-lane structure and excitation units: slow).  Results are those of
   a multi-lane run either way: the lanes are independent.
+* The units it runs beside (``unit_paths``): only the structure and the
+  excitation are built (the built-in vehicle unit is not), from the
+  scenario text without ``cosim.vehicle_fmu`` (``units_text``), which no
+  unit reads: they are the units of the same scenario with the built-in
+  vehicle, and moving or renaming the user's FMU does not rebuild them.
 * Report channels are optional: those of the scenario's train the FMU does
   not output are left out of the results (``report_outline``), with a
   one-line notice when it is attached.
@@ -37,6 +42,7 @@ from xml.etree.ElementTree import iterparse
 
 from fmpy import read_model_description
 
+from railquake.fmus.build import build_all
 from railquake.fmus.vehicle_contract import required
 from railquake.models.channels import structure_side_channels
 from railquake.models.ground import vehicle_takes_ground
@@ -45,7 +51,7 @@ from railquake.models.parameters import ParameterError
 from railquake.models.train import build_train
 
 from .fmu_unit import read_variables
-from .scenario import Scenario
+from .scenario import Scenario, to_toml
 
 KEY = "cosim.vehicle_fmu"
 
@@ -54,6 +60,32 @@ def fmu_path(p: dict) -> Path | None:
     """The user's vehicle FMU of resolved parameters, or None (built-in)."""
     s = p["cosim"]["vehicle_fmu"]
     return Path(s) if s else None
+
+
+def units_text(p: dict) -> str:
+    """The scenario text of the master's units: what they are built with,
+    carry, are keyed by in the FMU cache (fmus.build) and are given as their
+    ``scenario`` parameter.  That is p's text with ``cosim.vehicle_fmu``
+    blank: no unit reads it (the master swaps the vehicle unit), so where a
+    user's FMU lies keys no rebuild of the structure and excitation units."""
+    if not p["cosim"]["vehicle_fmu"]:
+        return to_toml(p)
+    q = copy.deepcopy(p)
+    q["cosim"]["vehicle_fmu"] = ""
+    return to_toml(q)
+
+
+def unit_paths(p: dict, lanes: int, fmu_dir=None, log=None) -> dict:
+    """{kind: FMU path} of a co-simulation of p with units of ``lanes`` lanes:
+    the structure and excitation units built (or found) in the cache
+    ``fmu_dir``, and as the vehicle the user's FMU, or else the built-in unit
+    (built only then)."""
+    user = fmu_path(p)
+    kinds = ("structure", "excitation") if user else None
+    paths = build_all(units_text(p), lanes, fmu_dir, p["train"]["vehicle_model"], log, kinds)
+    if user:
+        paths["vehicle"] = user
+    return paths
 
 
 def unit_lanes(p: dict) -> int:

@@ -10,6 +10,8 @@ batched units (and, marked canBeInstantiatedOnlyOncePerProcess, lane by
 lane) and gives the built-in path's results to 1e-9 of each channel's peak."""
 from __future__ import annotations
 
+import json
+import os
 import shutil
 import tomllib
 import zipfile
@@ -19,13 +21,15 @@ import h5py
 import numpy as np
 import pytest
 
+from railquake.fmus import build as fmu_build
+from railquake.fmus.base import CONFIG
 from railquake.fmus.build import build_unit
 from railquake.master import cli
 from railquake.master.cosim import CosimEngine
 from railquake.master.vehicle_instances import VehicleInstances
 from railquake.master.run import execute
 from railquake.master.scenario import load, to_toml
-from railquake.master.user_vehicle import attached
+from railquake.master.user_vehicle import attached, check, units_text
 from railquake.models import variants, vehicle
 from railquake.models.channels import VehicleChannels
 from railquake.models.parameters import resolve
@@ -92,7 +96,16 @@ def write_scenario(path: Path, fmu) -> Path:
     return path
 
 
-def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
+def built_units(cache: Path) -> list:
+    """The units' kinds the FMU cache folder holds (fmus.build.unit_path's
+    folders: <kind>-<variant>-L<lanes>-<key>)."""
+    return sorted(d.name.split("-")[0] for d in (cache / "fmus").iterdir()
+                  if d.is_dir() and d.name.split("-")[0] in fmu_build.UNITS)
+
+
+def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path, monkeypatch):
+    # an empty FMU cache (fmus.build: RAILQUAKE_CACHE), to see what the run builds
+    monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "cache")
     # the FMU named in the scenario file, as a user writes it; found and checked by
     # the step between loading and running (load itself opens no FMU)
     mine = load(write_scenario(tmp_path / "mine.toml", fmus[""]))
@@ -106,8 +119,16 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
     # five instances of it beside five-lane structure and excitation units
     assert eng.paths["vehicle"] == fmus[""].resolve() and eng.lanes == 5 and eng.per_lane
     execute(sc_user, "pem", "cosim", tmp_path / "user.h5", workers=1, progress=False)
+    # the built-in vehicle unit was not built, neither for the engine nor by the run
+    assert built_units(tmp_path / "cache") == ["excitation", "structure"]
+    # the units carry the scenario they are keyed by, without the user's FMU
+    with zipfile.ZipFile(eng.paths["structure"]) as z:
+        carried = json.loads(z.read(f"resources/{CONFIG}"))["scenario"]
+    assert carried == eng.text and fmus[""].name not in carried
     ref = load(write_scenario(tmp_path / "builtin.toml", ""))
     execute(ref, "pem", "cosim", tmp_path / "builtin.h5", workers=1, progress=False)
+    # the built-in run reuses them: the user's FMU keys no unit of its own
+    assert built_units(tmp_path / "cache") == ["excitation", "structure", "vehicle"]
     with h5py.File(tmp_path / "user.h5", "r") as a, h5py.File(tmp_path / "builtin.h5") as b:
         names = [str(n) for n in b["raw"].attrs["channels"]]
         assert [str(n) for n in a["raw"].attrs["channels"]] == names
@@ -125,6 +146,54 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path):
     # and the exceedance probabilities too
     worst = differences(tmp_path / "user.h5", tmp_path / "builtin.h5")
     assert max(worst.values()) < 1e-6, max(worst, key=worst.get)
+
+
+def test_the_users_fmu_path_keys_no_rebuild_of_the_other_units(tmp_path):
+    """Two scenarios that differ only in where the user's FMU lies have the
+    same structure and excitation units; any other change is another unit."""
+    layer = fmu_build.fmi_layer()
+
+    def units(**over):
+        p = resolve(scenario_data(**over))
+        return [fmu_build.unit_path(kind, units_text(p), 5, tmp_path,
+                                    p["train"]["vehicle_model"], layer)
+                for kind in ("structure", "excitation")]
+
+    here = units(cosim={"vehicle_fmu": str(tmp_path / "a" / "Vehicle.fmu")})
+    assert units(cosim={"vehicle_fmu": str(tmp_path / "b" / "Renamed.fmu")}) == here
+    assert units() == here  # the same scenario with the built-in vehicle
+    faster = units(cosim={"vehicle_fmu": str(tmp_path / "a" / "Vehicle.fmu")},
+                   train={"speed_kmh": 301.0})
+    assert all(a != b for a, b in zip(faster, here))
+
+
+def test_build_fmus_copies_the_users_fmu_into_the_units_and_the_ssp(fmus, tmp_path,
+                                                                      monkeypatch):
+    """build-fmus and its SSP take the user's FMU as the vehicle, found from
+    the scenario, and build no built-in vehicle unit."""
+    monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "cache")
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    sc = write_scenario(sub / "mine.toml", Path(os.path.relpath(fmus[""], sub)))
+    out = tmp_path / "out"
+    assert cli.main(["build-fmus", "--scenario", str(sc), "--out", str(out)]) == 0
+    assert sorted(f.name for f in out.iterdir()) == [
+        "ExcitationGenerator.fmu", "SlabTrackBridge.fmu", fmus[""].name, "mine.ssp"]
+    assert (out / fmus[""].name).read_bytes() == fmus[""].read_bytes()
+    assert built_units(tmp_path / "cache") == ["excitation", "structure"]
+    with zipfile.ZipFile(out / "mine.ssp") as z:
+        assert z.read(f"resources/{fmus[''].name}") == fmus[""].read_bytes()
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert f'source="resources/{fmus[""].name}"' in ssd and "TrainVehicle" not in ssd
+
+
+def test_the_system_fmu_refuses_a_users_fmu_for_more_lanes(fmus, tmp_path, capsys):
+    sc = write_scenario(tmp_path / "mine.toml", fmus[""])
+    code = cli.main(["build-fmus", "--system", "--scenario", str(sc), "--lanes", "2",
+                     "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith("railquake: error: cosim.vehicle_fmu: ") and "--lanes 1" in err
 
 
 def differences(fa: Path, fb: Path) -> dict:
@@ -260,8 +329,6 @@ def test_vehicle_instances_exchange_each_lanes_values(builtin_one_lane):
 
 
 def test_relative_path_is_found_from_the_scenario(fmus, tmp_path):
-    import os
-
     sub = tmp_path / "sub"
     sub.mkdir()
     rel = Path(os.path.relpath(fmus[""], sub))  # as a user writes it
@@ -287,9 +354,6 @@ def test_a_wrong_fmu_is_refused_in_one_line(fmus, tmp_path, capsys, mistake, wor
 def test_the_built_in_vehicle_fmu_meets_the_contract():
     """The contract is that of our own unit: the built-in one-lane vehicle FMU
     passes the same check."""
-    from railquake.fmus.build import build_unit
-    from railquake.master.user_vehicle import check
-
     p = resolve(scenario_data())
     path = build_unit("vehicle", to_toml(p), 1, None, "ice3_5dof")
     check(path, p)
