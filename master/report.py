@@ -33,7 +33,7 @@ from railquake.models.parameters import ParameterError, resolve
 from .errors import InputError
 from .outpath import folder_out
 from .results import lock_holder, unreadable
-from .summary import safety_cells, safety_rows, summary_rows, validity_notes
+from .summary import safety_cells, safety_notes, safety_rows, summary_rows, validity_notes
 
 # figure stem -> (title, channels): the paper's Figs. 6 (bridge) and 7 (car)
 PSD_FIGURES = {
@@ -480,7 +480,8 @@ def _safety_section(f) -> list:
                    [[r["criterion"], f"{r['limit']:.4g}", r["unit"],
                      *(c.removeprefix("estimate ").removeprefix("MCM ")
                        for c in (safety_cells(r)[0], safety_cells(r)[2])),
-                     safety_cells(r)[1], r["source"]] for r in rows])]
+                     safety_cells(r)[1], r["source"]] for r in rows])] \
+        + [f"**Note:** {n}" for n in safety_notes(f)]
 
 
 def _vr1_section(f, names: list) -> list:

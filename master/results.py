@@ -321,6 +321,13 @@ class ResultsFile:
         root = f.require_group("safety")
         root.attrs.update(first_passage=model, window_start=plan.window.start,
                           window_end=plan.window.end)
+        # the stored instants the Gaussian sampling sees (models.validity.output_step)
+        pr = plan.params
+        every_min = (int(round(pr["cosim"]["step"] / pr["solver"]["dt"]))
+                     if f.attrs["engine"] == "cosim" else 1)
+        root.attrs.update(solver_dt=pr["solver"]["dt"], output_every=pr["run"]["output_every"],
+                          output_every_min=every_min)
+        step = pr["run"]["output_every"] * pr["solver"]["dt"]
         for crit in plan.criteria:
             g = root.require_group(crit.name)
             chans = [b.channel for b in crit.barriers]
@@ -338,6 +345,8 @@ class ResultsFile:
                          for ch, c in zip(chans, idx)}
                 pg, se = safety.p_exceed_gauss(basis, crit)
                 g.attrs.update(p_exceed_gauss=pg, p_exceed_gauss_se=se)
+                nu0 = max(safety.mean_frequency(w, c) for _, w, c in data.values())
+                g.attrs.update(nu0_hz=nu0, peak_loss=safety.sampled_peak_loss(nu0, step))
             if plan.n_samples:
                 ext = {ch: (f["raw/mcm_max"][c], f["raw/mcm_min"][c])
                        for ch, c in zip(chans, idx)}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 
-from railquake.models import safety
+from railquake.models import safety, validity
 
 
 def summary_rows(path) -> list:
@@ -138,8 +138,21 @@ def safety_rows(f) -> list:
                      "p_exceed": get("p_exceed"), "p_exceed_gauss": est,
                      "p_exceed_mcm": mcm, "p_exceed_mcm_se": mcm_se,
                      "n_samples": int(a["n_samples"]) if "n_samples" in a else 0,
-                     "source": str(a["source"])})
+                     "source": str(a["source"]), "nu0_hz": get("nu0_hz"),
+                     "peak_loss": get("peak_loss")})
     return rows
+
+
+def safety_notes(f) -> list:
+    """The note on the output step (models.validity.output_step) when the
+    crests of a criterion's channels may fall between the stored instants
+    the Gaussian sampling sees; none for a file written before nu0 was kept."""
+    if "safety" not in f or "output_every" not in f["safety"].attrs:
+        return []
+    a = f["safety"].attrs
+    nu0 = {r["criterion"]: r["nu0_hz"] for r in safety_rows(f) if r["nu0_hz"] is not None}
+    return validity.output_step(nu0, float(a["solver_dt"]), int(a["output_every"]),
+                                int(a["output_every_min"]))
 
 
 SAFETY_HEAD = ("running safety: probability of exceeding each limit at least once in the "
@@ -163,7 +176,7 @@ def safety_cells(r: dict) -> tuple:
 
 def safety_lines(path) -> list:
     with h5py.File(path, "r") as f:
-        rows = safety_rows(f)
+        rows, notes = safety_rows(f), safety_notes(f)
     if not rows:
         return []
     out = [SAFETY_HEAD]
@@ -171,4 +184,4 @@ def safety_lines(path) -> list:
         est, fp, mcm = safety_cells(r)
         out.append(f"  {r['criterion']:<36} limit {r['limit']:.4g} {r['unit']:<6} {est}"
                    + (f" | {mcm}" if mcm else "") + (f" | {fp}" if fp else ""))
-    return out
+    return out + [f"  note: {n}" for n in notes]

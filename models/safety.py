@@ -170,6 +170,32 @@ def spectral_moments(w: np.ndarray, contrib: np.ndarray) -> tuple:
     return contrib.sum(axis=0), w @ contrib, (w * w) @ contrib
 
 
+def mean_frequency(w: np.ndarray, contrib: np.ndarray) -> float:
+    """The mean frequency nu0 = sqrt(lambda_2 / lambda_0) / 2 pi (Hz) of a
+    channel over the window: the spectral moments of its PEM bins
+    (spectral_moments, w the bins' frequencies in rad/s, contrib their
+    contributions (n_bins, n_t) at the window's instants), summed over the
+    instants, so those of large variance weigh most; 0 without variance.
+    From the bins' frequencies, not from the pseudo responses' time
+    derivative: that would be differenced over the stored instants, the
+    very step whose effect this measures (and aliased above its Nyquist
+    frequency)."""
+    l0, _, l2 = spectral_moments(w, contrib)
+    s0, s2 = float(np.sum(l0)), float(np.sum(l2))
+    return float(np.sqrt(s2 / s0) / (2 * np.pi)) if s0 > 0 else 0.0
+
+
+def sampled_peak_loss(nu0_hz: float, dt: float) -> float:
+    """Relative loss of a crest seen only at instants dt apart, at worst: a
+    sinusoid of frequency nu0 has an instant within dt / 2 of its crest,
+    where it is down to cos(pi nu0 dt) of it, so 1 - cos(pi nu0 dt); 1 from
+    the Nyquist frequency on (nu0 dt >= 1/2: the crest may not be seen at
+    all).  A closed form for a sinusoid, the worst phase; the largest of
+    many crests of a narrow-band process loses less (docs/results.md)."""
+    x = np.pi * nu0_hz * dt
+    return float(1.0 - np.cos(x)) if x < np.pi / 2 else 1.0
+
+
 def first_passage(time: np.ndarray, mean: np.ndarray, w: np.ndarray, contrib: np.ndarray,
                   barrier: Barrier, model: str) -> float:
     """Probability that X leaves the safe side of the barrier at least once

@@ -24,6 +24,17 @@ understands; stored as the root attributes ``valid`` and ``validity``
   rigid track are not checked: their 0.4 Hz sway modes are narrower than
   the 200 bins that are converged (docs/verification.md), so they carry
   little of the response.
+* **Output step of the running-safety estimate.**  The Gaussian sampling
+  of the pseudo responses (models.safety.p_exceed_gauss) sees a response
+  only at the stored instants, run.output_every solver steps apart; a
+  crest between two of them is missed.  Per criterion the loss of a crest
+  is taken from the channel's mean frequency nu0 (models.safety.
+  mean_frequency, from the PEM bins): a sinusoid of frequency nu0 sampled
+  dt apart loses at worst 1 - cos(pi nu0 dt) of its crest
+  (models.safety.sampled_peak_loss).  Above the same 2 % as the grids the
+  summary and the report say which criterion, by how much, and what to set
+  (``output_step``); it is a note on that estimate, not on the model, so
+  it does not make a file not valid.
 * **Irregularity frequency grid.** Fired by the estimated error of a
   channel's variance, not by the bins' widths: the PEM variance of a
   source is a midpoint sum S_h over its bins, which are even (spacing h)
@@ -54,10 +65,12 @@ import numpy as np
 
 from .excitation.grids import common_time_grid, structure_resonances
 from .parameters import GROUND_SOURCES, TRACK_SOURCES
+from .safety import sampled_peak_loss
 
 STEPS_PER_PERIOD = 10
 GRID_TOLERANCE = 0.02  # estimated error of a channel's variance that gets a note
 GRID_ORDER = 2  # the midpoint rule's order: its error falls as h^2 on a resolved integrand
+OUTPUT_STEP_TOLERANCE = GRID_TOLERANCE  # loss of a crest between stored instants
 
 
 def excitation_top_hz(p: dict) -> list:
@@ -174,6 +187,33 @@ def irregularity_grid(p: dict, stats: dict) -> list:
             f"pem.grid = \"{pem['grid']}\"): the estimated error of the variance of {worst}"
             f"{more}; the estimate is rough per channel (docs/verification.md): raise "
             f"pem.n_irregularity{better}"]
+
+
+def output_step(nu0_hz: dict, solver_dt: float, every: int, every_min: int = 1) -> list:
+    """The note on the running-safety estimate when the crests of a
+    criterion's channels may fall between the stored instants: nu0_hz
+    {criterion: mean frequency (Hz)}, the instants ``every`` steps of
+    ``solver_dt`` apart, ``every_min`` the smallest run.output_every the
+    engine allows.  The three largest losses, one line; [] if none is above
+    OUTPUT_STEP_TOLERANCE."""
+    dt = every * solver_dt
+    bad = sorted(((sampled_peak_loss(f, dt), name, f) for name, f in nu0_hz.items()
+                  if sampled_peak_loss(f, dt) > OUTPUT_STEP_TOLERANCE), reverse=True)
+    if not bad:
+        return []
+    worst = ", ".join(f"{name} (nu0 = {f:.3g} Hz: up to {100 * loss:.2g} % low)"
+                      for loss, name, f in bad[:3])
+    more = f" and {len(bad) - 3} more criteria" if len(bad) > 3 else ""
+    fine = every_min * solver_dt
+    then = max(sampled_peak_loss(f, fine) for _, _, f in bad)
+    fix = (f"set run.output_every = {every_min} ({1e3 * fine:.3g} ms: up to "
+           f"{100 * then:.2g} %)" if every_min < every else "")
+    if then > OUTPUT_STEP_TOLERANCE:
+        fix += (" and " if fix else "") + "reduce solver.dt"
+    return [f"output step too coarse for the running-safety estimate: the stored instants "
+            f"are {1e3 * dt:.3g} ms apart (run.output_every = {every}), and the crests of "
+            f"{worst}{more} can fall between them (1 - cos(pi nu0 dt), a sinusoid's at "
+            f"worst), so the Gaussian-sampling estimate may be low there; {fix}"]
 
 
 def unloading(stats: dict) -> list:
