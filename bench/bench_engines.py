@@ -67,7 +67,7 @@ from railquake.fmus import native  # noqa: E402
 from railquake.fmus.build import build_unit, fmu_layer  # noqa: E402
 from railquake.master import cosim, fmu_unit  # noqa: E402
 from railquake.master.batch import Batch, lanes_of  # noqa: E402
-from railquake.master.run import execute  # noqa: E402
+from railquake.master.run import execute, prepare_engine  # noqa: E402
 from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
 from railquake.models import excitation as ex  # noqa: E402
 from railquake.models.monolithic import Monolithic  # noqa: E402
@@ -190,8 +190,12 @@ class TreeMemory:
 
 
 def run_end_to_end(label, sc: Scenario, method="pem", engine="cosim", workers=0):
+    """The run as `railquake run` makes it, timed from after the FMUs and the
+    modal reduction are in the cache (as a second run finds them): the
+    units' loading and initialization per batch are inside the time."""
     OUT.mkdir(parents=True, exist_ok=True)
     out = OUT / f"{label}.h5"
+    prepare_engine(engine, sc.params)
     t0 = time.perf_counter()
     with TreeMemory() as mem:
         execute(sc, method, engine, out, workers, progress=False)
@@ -520,7 +524,6 @@ def part_user_vehicle(path="scenarios/quick.toml"):
     import tempfile
 
     from railquake.fmus.build import build_unit
-    from railquake.master.run import prepare_engine
 
     spec = importlib.util.spec_from_file_location(
         "c_vehicle", ROOT / "tests" / "data" / "user_vehicle" / "c_vehicle.py")
