@@ -28,6 +28,7 @@ only the structure's Schur complement is formed and factored (_ReducedStep).
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -354,7 +355,16 @@ class _ReducedStep:
         Ai = lambda X: sla.lu_solve(lu, X, check_finite=False)
         G0 = c1 * pt.Ev + c2 * pt.Eu + Q @ Ai(P0)
         G1 = c2 * v * pt.Ev + Q @ Ai(P1)
-        self.G = _row_groups(G0, G1)
+        # Z = T0 L + T1 L1 + T2 L2 with the wheelsets' inertia taken in
+        # (Hz, Hz1, Hz2 are the vertical rows of L, L1, L2)
+        R, n = len(G0), self.con.n
+        Mc = np.zeros((R, R))
+        Mc[:n, :n] = self.con.Mc.toarray()
+        T = (Mc - G0, (2 * c1 * v) * Mc - G1, (c2 * v**2) * Mc)
+        self.G = _row_groups(*T)
+        self._batched = _batched_groups(self.G, R)
+        self._getrf, self._getrs = sla.get_lapack_funcs(("getrf", "getrs"),
+                                                        (np.empty((1, 1)),))
         # the products with the lanes' states by sparse matrices (the port's
         # are block diagonal by car, SparsePort), the port block's solve by
         # its inverse, block diagonal likewise
@@ -370,8 +380,6 @@ class _ReducedStep:
         self.A0t[:m, :m] = (np.eye(m) + c1 * red.Cqq + c2 * np.diag(red.w2)).T
         self.S = np.empty((ns, ns), order="F")
         self.ops, self._products = None, None  # of the last solve
-        self.C0 = np.empty((ns, ns))
-        self.C0[:m, :m] = red.Cqq
 
     def solve(self, t: float, f_star, up, vp):
         """a* of every lane, with the matrices at t (= the step's t + tau)."""
@@ -380,26 +388,38 @@ class _ReducedStep:
         ops = red.contact_ops(x)
         Mp, Cp, Kp, Cqp, Kqp = red.parts(x, v)
         L, L1, n = ops.L, ops.L1, con.n
-        # S = A0 + L^T Z, in place (S^T = A0^T + Z^T L in the C-ordered view)
-        Z = np.empty_like(L)
-        for rows, G0_rows, G1_rows in self.G:  # G0 L + G1 L1, group by group of coupled rows
-            Z[rows] = -(G0_rows @ L[rows]) - G1_rows @ L1[rows]
-        Z[:n] += self.Mc @ (ops.Hz + (2 * c1 * v) * ops.Hz1 + (c2 * v**2) * ops.Hz2)
-        A0t = self.A0t
-        A0t[m:, :m] = (c1 * Cqp + c2 * Kqp).T
-        A0t[:m, m:] = c1 * Cqp
-        A0t[m:, m:] = (Mp + c1 * Cp + c2 * Kp).T
-        S = self.S
-        S.T[...] = A0t
-        # S += L^T Z by BLAS in place (every operand Fortran-contiguous)
-        S = sla.blas.dgemm(1.0, L.T, Z.T, beta=1.0, c=S, trans_b=True, overwrite_c=True)
-        lu = sla.lu_factor(S, overwrite_a=True, check_finite=False)
+        D, R = ops.stacked, len(L)
+        # S = A0 + L^T Z, Z = T0 L + T1 L1 + T2 L2 group by group of coupled
+        # rows; the rows in the groups' order (L^T Z is a sum over rows)
+        if self._batched is not None:  # groups of one size: three batched products
+            rows3, T = self._batched
+            Dg = D[rows3].reshape(3, T.shape[1], T.shape[2], -1)
+            Z = np.matmul(T[0], Dg[0])
+            Z += np.matmul(T[1], Dg[1])
+            Z += np.matmul(T[2], Dg[2])
+            Lg, Z = Dg[0].reshape(R, -1), Z.reshape(R, -1)
+        else:
+            Z, Lg, L2 = np.empty_like(L), L, D[2 * R:]
+            for rows, T0, T1, T2 in self.G:
+                Z[rows] = T0 @ L[rows]
+                Z[rows] += T1 @ L1[rows]
+                Z[rows] += T2 @ L2[rows]
+        # A0 written into S^T (its C-ordered view), the block over the modes
+        # constant; then S += L^T Z by BLAS in place (every operand
+        # Fortran-contiguous) and its LU in place
+        S, St = self.S, self.S.T
+        St[:m, :m] = self.A0t[:m, :m]
+        low = np.multiply(Cqp.T, c1, out=St[m:, :m])  # (c1 Cqp + c2 Kqp)^T
+        low += c2 * Kqp.T
+        np.multiply(Cqp, c1, out=St[:m, m:])
+        St[m:, m:] = (Mp + c1 * Cp + c2 * Kp).T
+        S = sla.blas.dgemm(1.0, Lg.T, Z.T, beta=1.0, c=S, trans_b=True, overwrite_c=True)
+        lu = self._factor(S)
         # C v~ + K u~ by parts
         pt, nv = self.pt, self.nv
         vv, vs, uv, us = vp[:nv], vp[nv:], up[:nv], up[nv:]
         # rows [L; L1; L2] in one array: [L; Hz1] v~ and [L; L1; Hz2] u~ are
         # one product each
-        D, R = ops.stacked, len(L)
         Dv_, Du_ = D[:R + n] @ vs, D[:2 * R + n] @ us
         a, b, c = Dv_[:R], Du_[:R], Du_[R:2 * R]
         avc = a + v * c
@@ -413,15 +433,22 @@ class _ReducedStep:
         inner += pt.Eu @ b
         inner *= -1.0
         inner[:n] += self.Mc @ ((2 * v) * Dv_[R:] + v**2 * Du_[2 * R:])
-        C0 = self.C0
-        C0[:m, m:] = Cqp
-        C0[m:, :m] = Cqp.T
-        C0[m:, m:] = Cp
-        k0us = np.vstack([red.w2[:, None] * us[:m] + Kqp @ us[m:], Kp @ us[m:]])
+        # C0 v~ + K0 u~ of the structure by its blocks (modes, residual)
+        uq, up_, vq, vp_ = us[:m], us[m:], vs[:m], vs[m:]
+        c0k0 = np.empty_like(vs)
+        c0k0[:m] = red.Cqq @ vq
+        c0k0[:m] += Cqp @ vp_
+        c0k0[:m] += red.w2[:, None] * uq
+        c0k0[:m] += Kqp @ up_
+        c0k0[m:] = Cqp.T @ vq
+        c0k0[m:] += Cp @ vp_
+        c0k0[m:] += Kp @ up_
         # eliminate the port states
         yv = self.Avi @ rv
-        rs = f_star[nv:] - C0 @ vs - k0us + L.T @ (self.Q @ yv - inner)
-        xs = sla.lu_solve(lu, rs, check_finite=False)
+        rs = f_star[nv:] - c0k0 + L.T @ (self.Q @ yv - inner)
+        xs, info = self._getrs(*lu, rs)
+        if info:
+            raise ValueError(f"illegal value in the {-info}th argument of getrs")
         # [L; L1] a* for the port states, and Hz2 a* for the contact rows
         Dx_ = D[:2 * R + n] @ xs
         w = self.P0 @ Dx_[:R]
@@ -429,6 +456,17 @@ class _ReducedStep:
         xv = yv + self.Avi @ w
         self.ops, self._products = ops, (Du_, Dv_, Dx_)
         return np.vstack([xv, xs])
+
+    def _factor(self, S):
+        """LU of S in place (LAPACK's getrf, as scipy.linalg.lu_factor with
+        overwrite_a and check_finite=False, without its wrapper's calls)."""
+        lu, piv, info = self._getrf(S, overwrite_a=True)
+        if info < 0:
+            raise ValueError(f"illegal value in the {-info}th argument of getrf")
+        if info > 0:
+            warnings.warn(f"Diagonal number {info} is exactly zero. Singular matrix.",
+                          sla.LinAlgWarning, stacklevel=3)
+        return lu, piv
 
     def rows(self, sc) -> "ContactRows":
         """The contact rows of the state the last solve led to, from its own
@@ -442,6 +480,20 @@ class _ReducedStep:
         return ContactRows(self.con.n, len(self.ops.L), Du_ + (0.25 * dt * dt) * Dx_,
                            Dv_ + (0.5 * dt) * Dx_[:len(Dv_)], Dx_)
 
+
+
+def _batched_groups(groups, R: int):
+    """For groups of rows all of one size g (the cars of a train alike):
+    (indices of the groups' rows in [L; L1; L2], in group order, level by
+    level; the groups' blocks as (3, groups, g, g)), for batched products;
+    None if the sizes differ or the groups do not cover the rows."""
+    sizes = {len(grp[0]) for grp in groups}
+    rows = np.concatenate([grp[0] for grp in groups])
+    if len(sizes) != 1 or len(rows) != R:
+        return None
+    rows3 = np.concatenate([rows + k * R for k in range(3)])
+    T = np.stack([np.stack([grp[1 + k] for grp in groups]) for k in range(3)])
+    return rows3, np.ascontiguousarray(T)
 
 
 def _row_groups(*mats):

@@ -94,6 +94,7 @@ class ReducedStructure:
                                                           ends[1:])}
         self._cache = {}
         self._last = None  # (j, pairs, G, gathered rows) of the last instant, reused
+        self._pairs = _RowPairs(band_m + 2 * np.diff(full.rails[0].pos).max())
 
     # -- interface ------------------------------------------------------
     @property
@@ -117,14 +118,23 @@ class ReducedStructure:
         loc = self._local(x_axles)
         key = ("parts", float(speed))
         if key not in loc.memo:
-            Kp, Mp, Cp = loc.levels("K"), loc.levels("M"), loc.levels("C")
             Cqp = loc.rows("cq", 0).T
             Kqp = np.zeros_like(Cqp)
-            if speed:
-                v = speed
-                Cp = Cp + 2 * v * loc.levels("M", 1)
-                Kp = Kp + v**2 * loc.levels("M", 2) + v * loc.levels("C", 1)
-                Kqp = v * loc.rows("cq", 1).T
+            if self.order == 1:  # one level: the sums at the row pairs, then dense
+                pv, v = loc.pair_values, speed
+                Mp, Cp, Kp = pv("M11", 0, 0), pv("C11", 0, 0), pv("K11", 0, 0)
+                if speed:
+                    Cp = Cp + 2 * v * pv("M11", 0, 1)
+                    Kp = Kp + v**2 * pv("M11", 0, 2) + v * pv("C11", 0, 1)
+                    Kqp = v * loc.rows("cq", 1).T
+                Mp, Cp, Kp = (loc.dense(a) for a in (Mp, Cp, Kp))
+            else:
+                Kp, Mp, Cp = loc.levels("K"), loc.levels("M"), loc.levels("C")
+                if speed:
+                    v = speed
+                    Cp = Cp + 2 * v * loc.levels("M", 1)
+                    Kp = Kp + v**2 * loc.levels("M", 2) + v * loc.levels("C", 1)
+                    Kqp = v * loc.rows("cq", 1).T
             loc.memo[key] = (Mp, Cp, Kp, Cqp, Kqp)
         return loc.memo[key]
 
@@ -146,18 +156,20 @@ class ReducedStructure:
     def contact_ops(self, x_axles) -> ContactOps:
         loc = self._local(x_axles)
         if loc.ops is None:
-            # [modal part, residual parts] of every row and its x-derivatives
-            # (both ends of a residual coupling move with the train)
-            d = [[loc.rows("phi", k)] for k in range(3)]
-            for l in range(1, self.order + 1):
-                R = f"R{l}"
-                d[0].append(loc.form(R, 0, 0))
-                d[1].append(loc.form(R, 1, 0) + loc.form(R, 0, 1))
-                d[2].append(loc.form(R, 2, 0) + 2 * loc.form(R, 1, 1) + loc.form(R, 0, 2))
-            # one array [L; L1; L2] (the step multiplies with runs of its rows)
-            R, D = self.n_rows, np.empty((3 * self.n_rows, self.n_dof))
+            # one array [L; L1; L2] (the step multiplies with runs of its
+            # rows): [modal part, residual parts] of every row and its
+            # x-derivatives (both ends of a residual coupling move with the
+            # train), the residual parts summed at the row pairs
+            R, m, D = self.n_rows, self.n_modes, np.empty((3 * self.n_rows, self.n_dof))
+            pv = loc.pair_values
             for k in range(3):
-                np.concatenate(d[k], axis=1, out=D[k * R:(k + 1) * R])
+                D[k * R:(k + 1) * R, :m] = loc.rows("phi", k)
+            for l in range(1, self.order + 1):
+                name, cols = f"R{l}", slice(m + (l - 1) * R, m + l * R)
+                loc.dense(pv(name, 0, 0), out=D[:R, cols])
+                loc.dense(pv(name, 1, 0) + pv(name, 0, 1), out=D[R:2 * R, cols])
+                loc.dense(pv(name, 2, 0) + 2 * pv(name, 1, 1) + pv(name, 0, 2),
+                          out=D[2 * R:, cols])
             loc.ops = ContactOps.from_rows(D[:R], D[R:2 * R], D[2 * R:])
             loc.ops.stacked = D
         return loc.ops
@@ -217,6 +229,31 @@ class _RailRows:
         return j, np.concatenate([h * _Z_SIGN, h], axis=1)
 
 
+class _RowPairs:
+    """The row pairs close enough to couple (``reach`` apart or less), row
+    (vertical rows of every contact, then lateral ones) by row, and their
+    flat indices in an (R, R) array.  The contacts move together, so the
+    pairs are made again only when an axle's position relative to the first
+    moved by a quarter of the smallest margin any pair had to the reach:
+    until then no distance can have crossed it, and the pairs are the same
+    object (what the instants' gather keys on)."""
+
+    def __init__(self, reach: float):
+        self.reach, self._kept = reach, None
+
+    def at(self, x_axles: np.ndarray):
+        """(rp, sp, rp * R + sp) at axle positions ``x_axles``."""
+        rel = x_axles - x_axles[0]
+        k = self._kept
+        if k is None or k[0].shape != rel.shape or np.abs(rel - k[0]).max() > k[1]:
+            x = np.tile(np.repeat(x_axles, 2), 2)
+            d = np.abs(x[:, None] - x[None, :])
+            rp, sp = np.nonzero(d <= self.reach)
+            self._kept = k = (rel, 0.25 * np.abs(d - self.reach).min(), rp, sp,
+                              rp * len(x) + sp)
+        return k[2], k[3], k[4]
+
+
 class _Instant:
     """The contact rows at one set of axle positions: per row its four rail
     DOFs ``j`` and the interpolation weights ``n[k]`` of the k-th
@@ -229,18 +266,18 @@ class _Instant:
 
     def __init__(self, red: ReducedStructure, x_axles: np.ndarray):
         self.j, self.n = j, n = red._rails.at(x_axles)
-        x = np.tile(np.repeat(x_axles, 2), 2)
-        reach = red.band_m + 2 * np.diff(red.full.rails[0].pos).max()
-        self.rp, self.sp = np.nonzero(np.abs(x[:, None] - x[None, :]) <= reach)
-        self.red, self.R = red, len(x)
+        self.rp, self.sp, self._flat = red._pairs.at(x_axles)
+        self.red, self.R = red, len(j)
         G, W = self._gather(red, j)
         # every row's weights applied to its gathered rail-DOF data: (R, 3, cols)
         self._rows = np.matmul(np.ascontiguousarray(n.transpose(1, 0, 2)), W)
-        # N_a A N_b^T for every band matrix, derivative pair and row pair
-        # (G is (i, j, mats, P): the row pairs last, where einsum is fast)
+        # N_a A N_b^T of a band matrix, derivative pair and row pair is
+        # sum_i na[a, i, p] H[b, i, m, p] with H = G N_b^T (G is (i, j, mats,
+        # P): the row pairs last, where einsum is fast); H is made once, the
+        # outer sum only for the forms a step asks for
         nt = np.ascontiguousarray(n.transpose(0, 2, 1))
-        na, nb = (np.ascontiguousarray(nt[:, :, k]) for k in (self.rp, self.sp))
-        self.F = np.einsum("aip,bimp->abmp", na, np.einsum("ijmp,bjp->bimp", G, nb))
+        self._na, nb = (np.ascontiguousarray(nt[:, :, k]) for k in (self.rp, self.sp))
+        self._H = np.einsum("ijmp,bjp->bimp", G, nb)
         self._forms, self._levels, self.memo = {}, {}, {}
         self.ops = None
 
@@ -248,16 +285,15 @@ class _Instant:
         """Band entries of the row pairs and rail-DOF data of the rows,
         updated from the last instant's where a row's DOFs did not change."""
         last = red._last
-        if (last is None or not np.array_equal(last[1], self.rp)
-                or not np.array_equal(last[2], self.sp)):
-            G = _by_pair(red.bands.pairs(j[self.rp], j[self.sp]))
+        if last is None or last[1] is not self.rp:  # (the pairs are the same object while kept)
+            G = red.bands.pairs(j[self.rp], j[self.sp])
             W = red._per_j[j]
         else:
             _, _, _, G, W = last
             moved = (last[0] != j).any(axis=1)
             if moved.any():
                 pm = moved[self.rp] | moved[self.sp]
-                G[..., pm] = _by_pair(red.bands.pairs(j[self.rp[pm]], j[self.sp[pm]]))
+                G[..., pm] = red.bands.pairs(j[self.rp[pm]], j[self.sp[pm]])
                 W[moved] = red._per_j[j[moved]]
         red._last = (j, self.rp, self.sp, G, W)
         return G, W
@@ -278,10 +314,22 @@ class _Instant:
         k-th x-derivative."""
         key = (name, a, b)
         if key not in self._forms:
-            out = np.zeros((self.R, self.R))
-            out[self.rp, self.sp] = self.F[a, b, self.red.bands.index[name]]
-            self._forms[key] = out
+            self._forms[key] = self.dense(self.pair_values(name, a, b))
         return self._forms[key]
+
+    def dense(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(R, R) with ``values`` at the row pairs, zero elsewhere (into ``out``)."""
+        if out is None:
+            out = np.zeros((self.R, self.R))
+            out.reshape(-1)[self._flat] = values
+        else:
+            out[...] = 0.0
+            out[self.rp, self.sp] = values
+        return out
+
+    def pair_values(self, name: str, a: int, b: int) -> np.ndarray:
+        """``N_a A N_b^T`` of band matrix ``name`` at the row pairs (rp, sp)."""
+        return np.einsum("ip,ip->p", self._na[a], self._H[b, :, self.red.bands.index[name]])
 
     def levels(self, A: str, b: int = 0) -> np.ndarray:
         """The residual block of ``A`` (K, M or C) over all levels, with the
@@ -300,29 +348,29 @@ class _Instant:
         return self._levels[key]
 
 
-def _by_pair(g):
-    """(mats, P, 4, 4) band entries as (4, 4, mats, P)."""
-    return np.ascontiguousarray(g.transpose(2, 3, 0, 1))
-
-
 class _Bands:
-    """The band matrices stacked by diagonals: D[m, i, k + w] = A_m[i, i + k]."""
+    """The band matrices stacked by diagonals: D[m, i, k + w] = A_m[i, i + k],
+    kept as rows ``(i, k + w)`` of every matrix's entries (a gather reads the
+    matrices' entries of one position together), with a zero row last for the
+    positions outside the band."""
 
     def __init__(self, mats: dict):
         self.index = {k: i for i, k in enumerate(mats)}
         coos = [A.tocoo() for A in mats.values()]
         self.w = max(int(np.abs(c.col - c.row).max()) if c.nnz else 0 for c in coos)
-        self.D = np.zeros((len(coos), coos[0].shape[0], 2 * self.w + 1))
+        n, width = coos[0].shape[0], 2 * self.w + 1
+        D = np.zeros((n, width, len(coos)))
         for m, c in enumerate(coos):
-            self.D[m, c.row, c.col - c.row + self.w] = c.data
+            D[c.row, c.col - c.row + self.w, m] = c.data
+        self.entries = np.vstack([D.reshape(n * width, len(coos)), np.zeros((1, len(coos)))])
 
     def pairs(self, ja: np.ndarray, jb: np.ndarray) -> np.ndarray:
-        """A_m[ja[p, a], jb[p, b]] of every matrix m: (mats, P, 4, 4)."""
-        off = jb[:, None, :] - ja[:, :, None]
-        inside = np.abs(off) <= self.w
-        rows = np.broadcast_to(ja[:, :, None], off.shape)
-        g = self.D[:, rows, np.clip(off, -self.w, self.w) + self.w]
-        return np.where(inside[None], g, 0.0)
+        """A_m[ja[p, a], jb[p, b]] of every matrix m: (4, 4, mats, P)."""
+        w = self.w
+        off = jb.T[None, :, :] - ja.T[:, None, :]  # (a, b, P)
+        at = np.where(np.abs(off) <= w, ja.T[:, None, :] * (2 * w + 1) + off + w,
+                      len(self.entries) - 1)
+        return np.ascontiguousarray(self.entries[at].transpose(0, 1, 3, 2))
 
 
 # ---------------------------------------------------------------- building

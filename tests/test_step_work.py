@@ -12,7 +12,8 @@ import scipy.sparse as sp
 
 from railquake.fmus.base import C, VectorSlave
 from railquake.master.scenario import from_dict
-from railquake.models import coupled_solver, structure_coupling as coupling, system, variants
+from railquake.models import coupled_solver, reduced, structure_coupling as coupling, system
+from railquake.models import variants
 from railquake.models import vehicle
 from railquake.models.cosim_sides import StructureSide, VehicleSide, jacobian_blocks
 from railquake.models.excitation import LaneSet, Zero, pem_plan
@@ -235,3 +236,64 @@ def test_the_force_rates_matrix_is_the_trial_step(small, shaken):
     if shaken:  # the ground enters
         assert not np.allclose(side.predicted_rates(q, qd, qdd, h, ag),
                                side.predicted_rates(q, qd, qdd, h, None))
+
+
+def _dense_rows(red, loc, k):
+    """The contact rows' k-th x-derivative as dense (R, rail DOFs) rows."""
+    N = np.zeros((loc.R, len(red.J)))
+    np.add.at(N, (np.arange(loc.R)[:, None], loc.j), loc.n[k])
+    return N
+
+
+def test_an_instants_forms_are_the_band_matrices_between_its_rows(small):
+    """The forms an instant makes from its gathered pairs (the pairs kept
+    while the train moves, the band entries gathered only for rows that
+    changed element) equal N_a A N_b^T of the whole band matrices read from
+    the reduction's file, and its rows N_k Phi_J, over a run of instants
+    that crosses elements."""
+    p, sys_ = small
+    red, con = sys_.structure, sys_.contacts
+    with np.load(red.cache_file) as z:
+        band = reduced.load(red.cache_file, str(z["key"])).band
+    red._cache.clear()
+    red._last = None
+    dt = p["solver"]["dt"]
+    crossed = 0
+    last_j = None
+    for k in range(0, 400, 7):
+        x = con.axle_x(0.3 + k * dt)
+        loc = red._local(x)
+        crossed += last_j is not None and not np.array_equal(last_j, loc.j)
+        last_j = loc.j.copy()
+        N = [_dense_rows(red, loc, d) for d in range(3)]
+        for name, A in band.items():
+            for a, b in ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)):
+                ref = N[a] @ (A @ N[b].T)
+                got = loc.form(name, a, b)
+                assert np.abs(got - ref).max() <= 1e-12 * np.abs(ref).max(), (name, a, b)
+        for d in range(3):
+            ref = N[d] @ red.PhiJ
+            assert np.abs(loc.rows("phi", d) - ref).max() <= 1e-12 * np.abs(ref).max()
+    assert crossed > 10  # the gather was exercised, not only the first instant
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_the_schur_complements_grouped_products_solve_the_assembled_system(small, batched):
+    """The step's Schur complement with its row groups' products batched
+    (groups of one size) or one group after the other (any sizes), the
+    wheelsets' inertia folded into the groups' blocks: the accelerations of
+    the assembled system M + c1 C + c2 K, to round-off."""
+    p, sys_ = small
+    mono = Monolithic(sys_)
+    step = mono._reduced
+    assert step._batched is not None  # one car: one group
+    if not batched:
+        step._batched = None
+    sc, n = mono.scheme, mono.nv + mono.ns
+    rng = np.random.default_rng(2)
+    for t in (0.31, 0.318, 0.45):
+        up, vp, f = (rng.standard_normal((n, 3)) for _ in range(3))
+        M, C_, K, _ = mono.matrices(t)
+        ref = np.linalg.solve(M + sc.c1 * C_ + sc.c2 * K, f - C_ @ vp - K @ up)
+        got = step.solve(t, f, up, vp)
+        assert np.abs(got - ref).max() <= 1e-10 * np.abs(ref).max()
