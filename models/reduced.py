@@ -273,11 +273,11 @@ class _Instant:
         self._rows = np.matmul(np.ascontiguousarray(n.transpose(1, 0, 2)), W)
         # N_a A N_b^T of a band matrix, derivative pair and row pair is
         # sum_i na[a, i, p] H[b, i, m, p] with H = G N_b^T (G is (i, j, mats,
-        # P): the row pairs last, where einsum is fast); H is made once, the
-        # outer sum only for the forms a step asks for
+        # P): the row pairs last, where einsum is fast); the sums F over i at
+        # the first form asked for (pair_values)
         nt = np.ascontiguousarray(n.transpose(0, 2, 1))
         self._na, nb = (np.ascontiguousarray(nt[:, :, k]) for k in (self.rp, self.sp))
-        self._H = np.einsum("ijmp,bjp->bimp", G, nb)
+        self._H, self._F = np.einsum("ijmp,bjp->bimp", G, nb), None
         self._forms, self._levels, self.memo = {}, {}, {}
         self.ops = None
 
@@ -328,8 +328,11 @@ class _Instant:
         return out
 
     def pair_values(self, name: str, a: int, b: int) -> np.ndarray:
-        """``N_a A N_b^T`` of band matrix ``name`` at the row pairs (rp, sp)."""
-        return np.einsum("ip,ip->p", self._na[a], self._H[b, :, self.red.bands.index[name]])
+        """``N_a A N_b^T`` of band matrix ``name`` at the row pairs (rp, sp)
+        (all of them made at the first call: one call costs what a few do)."""
+        if self._F is None:
+            self._F = np.einsum("aip,bimp->abmp", self._na, self._H)
+        return self._F[a, b, self.red.bands.index[name]]
 
     def levels(self, A: str, b: int = 0) -> np.ndarray:
         """The residual block of ``A`` (K, M or C) over all levels, with the
