@@ -435,8 +435,8 @@ class _ReducedStep:
         inner[:n] += self.Mc @ ((2 * v) * Dv_[R:] + v**2 * Du_[2 * R:])
         # C0 v~ + K0 u~ of the structure by its blocks (modes, residual)
         uq, up_, vq, vp_ = us[:m], us[m:], vs[:m], vs[m:]
-        c0k0 = np.empty_like(vs)
-        c0k0[:m] = red.Cqq @ vq
+        c0k0 = np.empty(vs.shape)  # (C order: its blocks of rows contiguous)
+        np.matmul(red.Cqq, vq, out=c0k0[:m])
         c0k0[:m] += Cqp @ vp_
         c0k0[:m] += red.w2[:, None] * uq
         c0k0[:m] += Kqp @ up_
