@@ -70,6 +70,13 @@ def dominant_frequencies(freq_hz: np.ndarray, psd: np.ndarray, count: int = 3,
     s = psd.max(axis=1) if psd.ndim == 2 else psd
     if not np.any(s > 0):
         return []
+    # the common grid may hold a frequency twice, to round-off (two sources'
+    # bins on it): one point each, or a slope through it would make a peak of
+    # whichever copy round-off made larger
+    freq_hz = np.asarray(freq_hz, float)
+    at = np.concatenate([[0], np.cumsum(np.diff(freq_hz) > 1e-9 * np.abs(freq_hz[1:]))])
+    s = np.bincount(at, s) / np.bincount(at)
+    freq_hz = np.bincount(at, freq_hz) / np.bincount(at)
     pk = [i for i in range(len(s))
           if s[i] > 0 and (i == 0 or s[i] >= s[i - 1]) and (i == len(s) - 1 or s[i] > s[i + 1])
           and s[i] >= rel * s.max()]

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 
 from railquake.master.run import execute
@@ -69,3 +70,16 @@ def test_carbody_dominant_frequencies_are_the_cars_own(irregularity_only):
         # from t = 0, the lowest grid frequency (0.4 Hz) of the transient wins
         g = f["channels/trailer_carbody_vertical_acc"]
         assert rv.dominant_frequencies(fh, g["psd/total"][:])[0] < 0.5
+
+
+def test_a_dvf_on_a_frequency_the_grid_holds_twice_does_not_hang_on_round_off():
+    """The common grid holds a frequency twice where two sources' bins meet:
+    a slope through it is no peak, whichever copy round-off makes larger
+    (found comparing the FMUs with the monolithic engine: one listed a DVF
+    there, the other not, with the PSD equal to 1e-7)."""
+    f = np.array([1.0, 2.0, 3.0, 3.0 * (1 + 1e-12), 4.0, 5.0])
+    base = np.array([0.1, 1.0, 0.6, 0.6, 0.3, 0.5])
+    for eps in (1e-9, -1e-9):
+        s = base.copy()
+        s[3] += eps
+        assert rv.dominant_frequencies(f, s) == [2.0, 5.0]
