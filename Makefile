@@ -23,8 +23,10 @@ fmus: $(STAMP)
 	$(BIN)/railquake build-fmus --out build/fmus
 
 # The paper's studies of Sec. 7 (scenarios/paper/, docs/studies.md).  LONG:
-# many hours on 2 cores at the paper's settings (200 frequencies per source,
-# 1500 MCM samples, 14 + 4 sweep cases).  Resumable: run it again after an
+# about 6.7 h through the FMUs on the 2-core Intel machine, projected from
+# measured batches (docs/performance.md, "End to end on the Intel machine"),
+# at the paper's settings (200 frequencies per source, 1500 MCM samples,
+# 14 + 4 sweep cases).  Resumable: run it again after an
 # interruption and it goes on where it stopped.  It writes the results, their
 # reports, $(PAPER)/times.txt (the commit, each study's wall seconds, summed over
 # resumed runs) and
