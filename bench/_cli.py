@@ -9,6 +9,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import h5py
+
 from railquake.master.scenario import ScenarioError, from_dict
 
 
@@ -47,3 +49,12 @@ def scenario_params(args: argparse.Namespace) -> dict:
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def reusable(path: Path, scenario_text: str) -> bool:
+    """Whether ``path`` is a complete results file of this scenario text
+    (a study's ``--reuse``: read it instead of running it again)."""
+    if not path.exists():
+        return False
+    with h5py.File(path, "r") as f:
+        return bool(f.attrs.get("complete")) and f.attrs["scenario"] == scenario_text

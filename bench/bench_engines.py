@@ -75,7 +75,6 @@ from railquake.models.system import System  # noqa: E402
 from coupling_study import worst_errors  # noqa: E402  (bench/ is on sys.path)
 
 OUT = ROOT / "results" / "bench"
-SAMPLES = None  # --samples
 
 
 def peak_mb() -> float:
@@ -244,7 +243,6 @@ def part_paper_pem(combines=("paper", "independent")):
 
 
 def part_paper_mcm(n=64):
-    n = SAMPLES or n
     p = params("scenarios/paper_7_1.toml")
     lanes, grav = lanes_of(Batch("mcm", False, samples=(0, n)))
     p["run"]["lanes"] = n
@@ -573,13 +571,13 @@ def main() -> None:
     ap.add_argument("--samples", type=int,
                     help="paper-mcm: samples in its one batch (default 64)")
     args = ap.parse_args()
-    global SAMPLES
-    SAMPLES = args.samples
     if args.chunk:
         fmu_unit.CHUNK = args.chunk
     for name in args.part or ["A", "B", "quick"]:
         if name == "paper-pem" and args.combine:
             part_paper_pem((args.combine,))
+        elif name == "paper-mcm" and args.samples:
+            part_paper_mcm(args.samples)
         else:
             PARTS[name]()
 

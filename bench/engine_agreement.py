@@ -31,17 +31,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import railquake.master  # noqa: E402,F401  (one BLAS thread)
 from railquake.master.run import execute  # noqa: E402
 from railquake.master.scenario import from_dict  # noqa: E402
-from railquake.master.study_report import case_stats  # noqa: E402
-from _cli import add_scenario_args, overrides  # noqa: E402  (bench/ is on sys.path)
+from _cli import add_scenario_args, overrides, reusable  # noqa: E402  (bench/ is on sys.path)
 
 ENGINES = ("cosim", "monolithic")
 
 
 def run(sc, engine: str, path: Path, workers: int, reuse: bool) -> None:
-    if reuse and path.exists():
-        with h5py.File(path, "r") as f:
-            if bool(f.attrs.get("complete")) and f.attrs["scenario"] == sc.text:
-                return
+    if reuse and reusable(path, sc.text):
+        return
     t0 = time.perf_counter()
     execute(sc, "pem", engine, path, workers=workers, progress=False)
     print(f"{engine}: ran in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
@@ -51,11 +48,18 @@ def rel(a: float, b: float) -> float:
     return abs(a - b) / max(abs(b), 1e-300)
 
 
-def peaks(path: Path) -> dict:
-    """Per PEM channel: (DVFs, the time-maximum PSD on the file's common grid)."""
+def peaks(path: Path) -> tuple:
+    """The file's common grid (Hz) and per PEM channel (DVFs, the
+    time-maximum PSD on that grid, the peak SD)."""
     with h5py.File(path, "r") as f:
-        return {name: ([float(x) for x in g.attrs["dominant_hz"]], g["psd/total"][:].max(axis=1))
-                for name, g in f["channels"].items() if "psd" in g}
+        return f["frequency_hz"][:], {
+            name: ([float(x) for x in g.attrs["dominant_hz"]], g["psd/total"][:].max(axis=1),
+                   float(g["sd"][:].max()))
+            for name, g in f["channels"].items() if "psd" in g}
+
+
+def nearest(fr, f_hz: float) -> int:
+    return int(np.argmin(np.abs(fr - f_hz)))
 
 
 def marginal(f_hz: float, s, fr, dvfs: list, tol: float) -> bool:
@@ -64,10 +68,10 @@ def marginal(f_hz: float, s, fr, dvfs: list, tol: float) -> bool:
     tests, which a change within ``tol`` moves: a local maximum by less than
     ``tol`` over a neighbour (a shoulder), or within ``tol`` of a cut (10 % of
     the largest, or the weakest of three listed)."""
-    i = int(np.argmin(np.abs(fr - f_hz)))
+    i = nearest(fr, f_hz)
     x = s[i]
     near = [s[j] for j in (i - 1, i + 1) if 0 <= j < len(s)]
-    near += [0.1 * s.max()] + ([s[np.argmin(np.abs(fr - dvfs[-1]))]] if len(dvfs) == 3 else [])
+    near += [0.1 * s.max()] + ([s[nearest(fr, dvfs[-1])]] if len(dvfs) == 3 else [])
     return any(abs(x - c) <= tol * x for c in near)
 
 
@@ -75,22 +79,19 @@ def compare(a_path: Path, b_path: Path, tol: float) -> bool:
     """a: the FMUs' file, b: the monolithic's.  Per channel: the DVF sets
     (apart from peaks at the list's cuts, said so), the PSD at every DVF of
     either, the PSD peak, the peak SD."""
-    a, b, sa, sb = peaks(a_path), peaks(b_path), case_stats(a_path), case_stats(b_path)
-    with h5py.File(b_path, "r") as f:
-        fr = f["frequency_hz"][:]
+    (_, a), (fr, b) = peaks(a_path), peaks(b_path)
     ok = True
     print("| channel | DVFs FMUs (Hz) | DVFs monolithic (Hz) | PSD at the DVFs | PSD peak "
           "| peak SD |")
     print("|---|---|---|---|---|---|")
-    for name, (dvf_b, s_b) in b.items():
-        dvf_a, s_a = a[name]
+    for name, (dvf_b, s_b, sd_b) in b.items():
+        dvf_a, s_a, sd_a = a[name]
         odd = sorted(set(dvf_a) ^ set(dvf_b))
         cut = all(marginal(x, s_a, fr, dvf_a, tol) if x in dvf_b else
                   marginal(x, s_b, fr, dvf_b, tol) for x in odd)
         at = max((rel(s_a[i], s_b[i]) for i in
-                  (np.argmin(np.abs(fr - x)) for x in set(dvf_a) | set(dvf_b))), default=0.0)
-        peak = rel(s_a.max(), s_b.max())
-        sd = rel(sa[name]["sd_max"], sb[name]["sd_max"])
+                  (nearest(fr, x) for x in set(dvf_a) | set(dvf_b))), default=0.0)
+        peak, sd = rel(s_a.max(), s_b.max()), rel(sd_a, sd_b)
         good = cut and at <= tol and peak <= tol
         ok &= good
         note = "" if not odd else (" (a peak on the edge of the DVF tests)" if cut else " FAIL: DVFs differ")

@@ -53,6 +53,7 @@ from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
 from railquake.models import validity  # noqa: E402
 from railquake.models.excitation import mcm  # noqa: E402
 from railquake.models.outline import outline  # noqa: E402
+from _cli import reusable  # noqa: E402  (bench/ is on sys.path)
 
 Z_MAX, Z_MEDIAN, Z_SAFETY = 4.0, 1.5, 3.0
 
@@ -196,11 +197,7 @@ def main() -> int:
           f"{' '.join(args.set) or 'no changes'}\n")
     for engine in engines:
         path = out_dir / f"{args.tag}_{engine}.h5"
-        reuse = False
-        if args.reuse and path.exists():
-            with h5py.File(path, "r") as f:
-                reuse = bool(f.attrs.get("complete")) and f.attrs["scenario"] == sc.text
-        if not reuse:
+        if not (args.reuse and reusable(path, sc.text)):
             t0 = time.perf_counter()
             execute(sc, "all", engine, path, workers=args.workers, progress=False)
             print(f"{engine}: ran in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
