@@ -11,7 +11,7 @@ from pathlib import Path
 
 import h5py
 
-from railquake.master.scenario import ScenarioError, from_dict
+from railquake.master.scenario import Scenario, ScenarioError, from_dict
 
 
 def add_scenario_args(ap: argparse.ArgumentParser) -> None:
@@ -41,14 +41,19 @@ def overrides(path: str, sets: list) -> dict:
     return data
 
 
-def scenario_params(args: argparse.Namespace) -> dict:
-    """Resolved parameters of ``--scenario`` with ``--set``; a bad key or
-    value: its one line on stderr, exit code 2."""
+def scenario_of(args: argparse.Namespace) -> Scenario:
+    """``--scenario`` with ``--set``, resolved; a bad key or value: its one
+    line on stderr, exit code 2."""
     try:
-        return from_dict(overrides(args.scenario, args.set)).params
+        return from_dict(overrides(args.scenario, args.set))
     except ScenarioError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def scenario_params(args: argparse.Namespace) -> dict:
+    """Resolved parameters of ``--scenario`` with ``--set`` (scenario_of)."""
+    return scenario_of(args).params
 
 
 def reusable(path: Path, scenario_text: str) -> bool:

@@ -30,8 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import railquake.master  # noqa: E402,F401  (one BLAS thread)
 from railquake.master.run import execute  # noqa: E402
-from railquake.master.scenario import from_dict  # noqa: E402
-from _cli import add_scenario_args, overrides, reusable  # noqa: E402  (bench/ is on sys.path)
+from _cli import add_scenario_args, reusable, scenario_of  # noqa: E402  (bench/ is on sys.path)
 
 ENGINES = ("cosim", "monolithic")
 
@@ -115,7 +114,7 @@ def main() -> int:
     ap.add_argument("--psd-tol", type=float, default=0.005)
     ap.add_argument("--reuse", action="store_true")
     args = ap.parse_args()
-    sc = from_dict(overrides(args.scenario, args.set))
+    sc = scenario_of(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {e: out / f"{args.tag}_{e}.h5" for e in ENGINES}
