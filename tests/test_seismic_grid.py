@@ -38,14 +38,26 @@ def _h2(w, wn, z, frame):
     return (1 + (2 * z * r) ** 2) / den if frame == "absolute" else r**4 / den
 
 
+_EXACT: dict = {}  # the quad references, once per (mode, frame, spectrum) in a process
+
+
+def _exact(fn, wn, f, z, frame, s) -> float:
+    """int_0^{2 pi f_max} |H|^2 S by adaptive quadrature, the pole a break
+    point.  The same reference serves every grid a test compares with it
+    (32 and 48 adaptive bins, 32 linear): computed once, not once per grid."""
+    key = (f, z, frame, repr(sorted(s.items())))
+    if key not in _EXACT:
+        _EXACT[key] = integrate.quad(fn, 0, 2 * np.pi * s["f_max"], points=[wn], limit=500)[0]
+    return _EXACT[key]
+
+
 def _errors(k, dk, s, modes):
     out = []
     for f, z in modes:
         wn = 2 * np.pi * f
         for frame in ("absolute", "relative"):
             fn = lambda w: seismic.psd("y", w, s) * _h2(w, wn, z, frame)  # noqa: E731
-            exact, _ = integrate.quad(fn, 0, 2 * np.pi * s["f_max"], points=[wn], limit=500)
-            out.append((fn(k) * dk).sum() / exact - 1)
+            out.append((fn(k) * dk).sum() / _exact(fn, wn, f, z, frame, s) - 1)
     return np.abs(out).reshape(len(modes), 2)  # (mode, absolute / relative)
 
 
