@@ -115,9 +115,11 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     """A real SIGINT to `railquake run` with a process pool: exit code 130, the
     file still opens with complete = false, --resume completes it."""
     toml = tmp_path / "small.toml"
-    # 8 batches of 10 lanes on 2 workers: after the first one there are rounds
-    # of batches left, each far longer than the poll below takes to see it
-    toml.write_text(scenario({("run", "lanes"): 10, ("pem", "n_irregularity"): 8}).text)
+    # 4 batches of 10 lanes (the mean and 36 pseudo-excitations) on 2 workers:
+    # after the first one there is a round of batches left, far longer than the
+    # poll below takes to see it (it was 8 batches: the resume's extra rounds
+    # checked nothing more and took most of the test's time)
+    toml.write_text(scenario({("run", "lanes"): 10}).text)
     out = tmp_path / "cli.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
            "--method", "pem", "--workers", "2", "--out", str(out), "--quiet"]

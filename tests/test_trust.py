@@ -259,8 +259,12 @@ def test_cosim_coarse_step_and_ctrl_c_with_one_worker(tmp_path):
     """cosim.step = 0.01 s with output_every = 10 runs (the output instants
     follow the communication step); Ctrl-C with --workers 1 after the first
     batch: exit code 130, one line with the --resume hint; --resume ends it."""
+    # two batches of 20 lanes (the mean and 36 pseudo-excitations): the second
+    # runs while the first is seen, the resume ends it (five batches of 8 lanes
+    # made the resume four batches long, nothing more checked)
     toml = write_small(tmp_path / "c.toml", {("cosim", "step"): 0.01,
-                                            ("run", "output_every"): 10})
+                                            ("run", "output_every"): 10,
+                                            ("run", "lanes"): 20})
     out = tmp_path / "c.h5"
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--method", "pem",
            "--workers", "1", "--quiet", "--out", str(out)]
