@@ -7,7 +7,10 @@ form, a textbook matrix or the paper's numbers.
 """
 from __future__ import annotations
 
+import fcntl
+import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +27,7 @@ from railquake.models import beam  # noqa: E402
 from railquake.models.assembly import Assembler  # noqa: E402
 from railquake.models.integrators import Scheme  # noqa: E402
 from railquake.models.parameters import defaults  # noqa: E402
+from railquake.models.recorder import RunResult  # noqa: E402
 from railquake.models.track_bridge import BeamLine  # noqa: E402
 
 # paper Table 2 girder (the torsion values are the project's A11 assumptions,
@@ -51,6 +55,67 @@ def paper_system():
     if "structure" in p["solver"]:
         p["solver"]["structure"] = "full"
     return System(p)
+
+
+# ------------------------------------------------------- shared by the session
+# Work that several test files need identically (the same FMUs, the same run)
+# is done once per test session, not once per file: in a folder all
+# pytest-xdist workers of the session share (each worker's base temp is a
+# sub-folder of it), the first worker to need an item computes it under a
+# lock on the item while another that needs it waits, then reads it.  A new
+# session starts empty, so every session still builds and runs everything
+# once with the code under test.
+@pytest.fixture(scope="session")
+def session_dir(tmp_path_factory) -> Path:
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    d = root / "shared"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+@pytest.fixture(scope="session")
+def session_fmu_dir(session_dir) -> Path:
+    """An FMU cache folder (fmus.build's layout and its per-unit lock) for
+    the tests that only run the units: one build per unit per session."""
+    d = session_dir / "fmus"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+@contextmanager
+def _locked(path: Path):
+    fd = os.open(path.with_name(path.name + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def shared_run(session_dir: Path, key: str, compute):
+    """The RunResult ``compute()`` returns, computed once per session under
+    ``key`` (it must name everything the run depends on) and kept as plain
+    arrays (no pickle); a later call, in any worker, reads it back."""
+    path = session_dir / f"run-{key}.npz"
+    with _locked(path):
+        if not path.exists():
+            r = compute()
+            part = path.with_name(path.name + ".part.npz")
+            np.savez(part, time=r.time, names=np.array(r.names, dtype=str),
+                     units=np.array(r.units, dtype=str), values=r.values, max=r.max,
+                     min=r.min, wall=r.wall, steps=r.steps)
+            os.replace(part, path)
+            return r
+    with np.load(path, allow_pickle=False) as z:
+        return RunResult(z["time"], [str(n) for n in z["names"]], [str(u) for u in z["units"]],
+                         z["values"], z["max"], z["min"], float(z["wall"]), int(z["steps"]))
+
+
+@pytest.fixture(scope="session")
+def shared(session_dir):
+    """shared(key, compute): shared_run in this session's folder."""
+    return lambda key, compute: shared_run(session_dir, key, compute)
 
 
 class SimpleBeam:
@@ -140,6 +205,28 @@ def integrate(M, C, K, force, dt, n_steps, name="newmark", theta=1.4, record=Non
     return u, v, a
 
 
+# The files that take longest, heaviest first (make test's --durations on the
+# 2-core machine, 2026-12-21; each file's setup and calls summed).  With
+# --dist loadfile pytest-xdist hands whole files to the workers as they free
+# up, in collection order (pyproject.toml: --no-loadscope-reorder; xdist's own
+# order, most tests first, started these few-test files last, and the suite
+# ended on one of them with the other worker idle).  Started first, they
+# leave the short files to fill the end.  test_system_fmu.py reads the runs
+# test_ssp_libcosim.py makes (conftest.shared): far apart, it does not wait
+# for them.  A file not named keeps its place after these.
+LONG_FILES = ("test_pem_mcm.py", "test_cosim.py", "test_run.py", "test_reduced.py",
+              "test_ssp_libcosim.py", "test_seismic_grid.py", "test_paper_comparison.py",
+              "test_wave_passage_cosim.py", "test_safety.py", "test_compare.py",
+              "test_study_report.py", "test_hostile.py", "test_trust.py",
+              "test_vehicle_fmu.py", "test_pem_sdof.py", "test_window.py", "test_sweep.py",
+              "test_wave_passage.py", "test_system_fmu.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONG_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))  # stable
+
+
 # libcosim (tests/test_ssp_libcosim.py) can abort the interpreter at exit, after
 # every test has finished, with glibc's "corrupted double-linked list" while its
 # native objects and the Python FMUs it loaded are torn down (seen here
@@ -156,8 +243,6 @@ def pytest_sessionfinish(session, exitstatus):
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     if "libcosimpy" in sys.modules and "status" in _EXIT:
-        import os
-
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_EXIT["status"])

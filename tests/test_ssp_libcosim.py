@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import hashlib
 import zipfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from railquake.master.scenario import load
+from railquake.master.scenario import load, to_toml
 from railquake.master.ssp import SSD_NAME, write_ssp
 
 libcosimpy = pytest.importorskip("libcosimpy")
@@ -149,7 +150,11 @@ def libcosim_run(package, ssd):
     return dict(steps=steps, time=times, values=out, channels=channels, n=n)
 
 
-def _master_run(scenario, tmp, ordering=None):
+def _master_run(scenario, fmu_dir, shared, ordering=None):
+    """Our master's gravity run of the scenario on one lane, every
+    communication step kept.  tests/test_system_fmu.py compares with the same
+    runs: each is run once per session (conftest.shared), keyed by the
+    resolved scenario text it runs, the units built once (conftest.session_fmu_dir)."""
     from railquake.master.cosim import CosimEngine
     from railquake.models.excitation import LaneSet
 
@@ -157,18 +162,19 @@ def _master_run(scenario, tmp, ordering=None):
     p["run"]["lanes"] = 1
     if ordering:
         p["cosim"]["ordering"] = ordering
-    return CosimEngine(p, fmu_dir=tmp).run_lanes(LaneSet(1), [1.0], out_every=1)
+    key = "master-gravity-1-lane-" + hashlib.sha256(to_toml(p).encode()).hexdigest()[:16]
+    return shared(key, lambda: CosimEngine(p, fmu_dir=fmu_dir).run_lanes(LaneSet(1), [1.0],
+                                                                           out_every=1))
 
 
 @pytest.fixture(scope="module")
-def master_runs(scenario, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fmus_master")
+def master_runs(scenario, session_fmu_dir, shared):
     cache = {}
 
     def get(ordering):
         if ordering not in cache:
-            cache[ordering] = _master_run(scenario, tmp, None if ordering == "scenario"
-                                          else ordering)
+            cache[ordering] = _master_run(scenario, session_fmu_dir, shared,
+                                          None if ordering == "scenario" else ordering)
         return cache[ordering]
     return get
 

@@ -83,13 +83,13 @@ def fmpy_run(system, md, scenario):
 
 
 @pytest.fixture(scope="module")
-def master_runs(scenario, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fmus_master")
+def master_runs(scenario, session_fmu_dir, shared):
+    """Our master's runs, the same as tests/test_ssp_libcosim.py's (once per session)."""
     cache = {}
 
     def get(ordering):
         if ordering not in cache:
-            cache[ordering] = _master_run(scenario, tmp, ordering)
+            cache[ordering] = _master_run(scenario, session_fmu_dir, shared, ordering)
         return cache[ordering]
     return get
 
