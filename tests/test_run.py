@@ -23,7 +23,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def scenario(extra=None) -> Scenario:
-    p = small(extra)
+    """test_trust's small case in batches of 13 lanes: the mean and 36
+    pseudo-excitations in 3 batches, the 6 samples in a fourth, so a run
+    killed after two batches resumes a PEM and the MCM batch (a batch's
+    fixed work is most of its time here: 8 lanes made 6 batches, no more
+    kinds of them)."""
+    p = small({("run", "lanes"): 13, **(extra or {})})
     return Scenario(None, to_toml(p), p)
 
 
