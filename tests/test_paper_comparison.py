@@ -15,8 +15,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from railquake.master import sweep
-from railquake.master.report import write_report
+from railquake.master import report, sweep
 from railquake.master.run import execute
 from railquake.master.scenario import Scenario, load, to_toml
 from railquake.master.study_report import write_study_report
@@ -48,10 +47,29 @@ def studies(tmp_path_factory):
     res.mkdir()
     execute(_tiny_paper_frame(), "all", "monolithic", res / "pem_mcm.h5", workers=1,
             progress=False)
-    write_report(res / "pem_mcm.h5", res / "pem_mcm_report")
+    # the report's figures the comparison links (paper_comparison._figures:
+    # the PSD figures, VR1 and two channels' MCM extremes), drawn by the
+    # report's own functions; the report's other figures and its summary are
+    # test_report's (drawing all of them was a third of this fixture's time)
+    rep = res / "pem_mcm_report"
+    rep.mkdir()
+    with h5py.File(res / "pem_mcm.h5", "r") as f:
+        names = [str(n) for n in f["raw"].attrs["channels"]]
+        for stem, (title, chans) in report.PSD_FIGURES.items():
+            report.fig_psd(f, rep, stem, title, chans)
+        report.fig_vr1(f, rep, names)
+        for name in ("trailer_carbody_lateral_acc_rel", "girder_mid_lateral_acc"):
+            if name in names:
+                report.fig_mcm(f, rep, name)
     sweep.run_sweep(load(TINY), [sweep.parse_set("train.speed_kmh=250,300")], res / "speeds",
                     "pem", "monolithic", workers=1, progress=False, log=lambda *a: None)
-    write_study_report(res / "speeds", res / "speeds" / "report")
+    # the study report's figures of the channels the comparison shows (Figs.
+    # 8-12, absolute and relative to the ground), not of all 25: its figures of
+    # every channel are test_study_report's, and drawing them was most of
+    # this fixture's time (the comparison copies only the ones it links)
+    sweep_channels = _module().SWEEP_CHANNELS
+    write_study_report(res / "speeds", res / "speeds" / "report",
+                       channels=sweep_channels + tuple(f"{n}_rel" for n in sweep_channels))
     (res / "notes.md").write_text("Run on a shared machine.\n")
     return res
 
