@@ -65,6 +65,37 @@ def _span(v) -> tuple:
     return (int(v.min()), int(v.max()) + 1) if len(v) else (0, 0)
 
 
+def run_of(idx) -> slice | None:
+    """slice(lo, hi) if the indices ``idx`` (any shape, in C order) are lo,
+    lo + 1, ..., hi - 1, else None."""
+    v = np.ravel(idx)
+    if len(v) == 0 or not np.array_equal(v, np.arange(v[0], v[0] + len(v))):
+        return None
+    return slice(int(v[0]), int(v[0]) + len(v))
+
+
+class Slots:
+    """Variables at indices ``idx`` (any shape) of a values array: read as a
+    view of it and written through one where they are a run (``run_of``: a
+    lane block declared in one go), else by index.  A view is valid until
+    the next set; a caller does not keep it."""
+
+    __slots__ = ("idx", "run", "shape")
+
+    def __init__(self, idx):
+        self.idx = np.asarray(idx)
+        self.run, self.shape = run_of(self.idx), self.idx.shape
+
+    def read(self, values) -> np.ndarray:
+        return values[self.idx] if self.run is None else values[self.run].reshape(self.shape)
+
+    def write(self, values, x) -> None:
+        if self.run is None:
+            values[self.idx] = x
+        else:
+            values[self.run].reshape(self.shape)[...] = x
+
+
 class SlaveError(RuntimeError):
     """An error of the unit's model, already logged (``fmi_logged``: our
     FMI layer does not log it a second time)."""
@@ -203,23 +234,39 @@ class VectorSlave(Fmi2Slave):
     # with the value references (64-bit integers) and the values as buffers
     # over the caller's arrays, valid during the call only: nothing here
     # keeps them; lo and hi are the smallest reference and one past the
-    # largest (0, 0 for none).  pythonfmu's stock binary calls the list
-    # methods below.
+    # largest (0, 0 for none).  ``vr`` None: the references are the run lo,
+    # lo + 1, ..., hi - 1 in this order (a master's block of variables
+    # declared one after the other), copied as a slice, not gathered.
+    # pythonfmu's stock binary calls the list methods below.
     def get_real_into(self, vr, out, lo: int, hi: int) -> None:
         self._refresh_range(lo, hi)
-        np.frombuffer(out, dtype=np.float64)[...] = self._r[np.frombuffer(vr, dtype=np.intp)]
+        o = np.frombuffer(out, dtype=np.float64)
+        if vr is None:
+            o[...] = self._r[self._real_run(lo, hi)]
+        else:
+            o[...] = self._r[np.frombuffer(vr, dtype=np.intp)]
 
     def set_real_from(self, vr, values, lo: int, hi: int) -> None:
-        self._set_real(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.float64),
-                       lo, hi)
+        v = self._real_run(lo, hi) if vr is None else np.frombuffer(vr, dtype=np.intp)
+        self._set_real(v, np.frombuffer(values, dtype=np.float64), lo, hi)
 
     def get_integer_into(self, vr, out, lo: int, hi: int) -> None:
         o = np.frombuffer(out, dtype=np.int32)
-        o[...] = self._i[self._int_index(np.frombuffer(vr, dtype=np.intp), lo, hi)]
+        o[...] = self._i[self._int_index(self._run(vr, lo, hi), lo, hi)]
 
     def set_integer_from(self, vr, values, lo: int, hi: int) -> None:
-        self._set_integer(np.frombuffer(vr, dtype=np.intp), np.frombuffer(values, dtype=np.int32),
-                          lo, hi)
+        self._set_integer(self._run(vr, lo, hi), np.frombuffer(values, dtype=np.int32), lo, hi)
+
+    def _real_run(self, lo: int, hi: int) -> slice:
+        """The Real variables lo, ..., hi - 1 (a run of references) as a slice."""
+        if hi > self._nr:
+            raise IndexError("a value reference that is not a Real variable")
+        return slice(lo, hi)
+
+    @staticmethod
+    def _run(vr, lo: int, hi: int) -> np.ndarray:
+        """The references of a call (``vr`` None: the run lo, ..., hi - 1)."""
+        return np.arange(lo, hi, dtype=np.intp) if vr is None else np.frombuffer(vr, dtype=np.intp)
 
     def get_real(self, vrs):
         v = np.asarray(vrs, dtype=np.intp)
@@ -255,20 +302,21 @@ class VectorSlave(Fmi2Slave):
         self._set_real(v, values, *_span(v))
 
     def _set_real(self, v, values, lo: int, hi: int) -> None:
+        """``v``: the references (an index array, or the slice of a run)."""
         self._r[v] = values  # an unknown reference raises IndexError
         if self._sets_input(v, lo, hi):
             self.inputs_set = self.inputs_fresh = True
         self._set_parameters("real", v)
 
     def _sets_input(self, v, lo: int, hi: int) -> bool:
-        """Whether the Real references ``v`` (valid ones, in [lo, hi))
-        include an input: from the count of inputs below each reference where
-        [lo, hi) holds only inputs or none (the master's sets), else by
-        looking at each."""
+        """Whether the Real references ``v`` (valid ones, in [lo, hi); a
+        slice: all of them) include an input: from the count of inputs below
+        each reference where [lo, hi) holds only inputs or none (the master's
+        sets) or ``v`` is all of [lo, hi), else by looking at each."""
         inputs = self._inputs_upto[hi] - self._inputs_upto[lo] if lo < hi else 0
         if inputs == 0:
             return False
-        if inputs == hi - lo:
+        if inputs == hi - lo or isinstance(v, slice):
             return True
         return bool(np.take(self._input_r, v, mode="clip").any())
 

@@ -7,7 +7,8 @@
  * value references and the values as buffers over the caller's arrays
  * (memoryviews that numpy wraps without a copy), through the slave's
  * get_real_into(vr, out, lo, hi) / set_real_from(vr, values, lo, hi) and
- * the Integer pair, not as Python lists of one object per value.
+ * the Integer pair, not as Python lists of one object per value (vr None:
+ * the references are the run lo, ..., hi - 1, call_buffers).
  *
  * Python: the layer needs the CPython major.minor it was compiled against
  * (RQ_PY_VERSION).  In a process that runs another Python, fmi2Instantiate
@@ -431,27 +432,39 @@ static int release(PyObject *mv)
  * success.  The value references arrive as 64-bit integers (numpy's index
  * type: indexing with 32-bit ones costs it a conversion of every index,
  * more than this loop), in a buffer of the instance's; lo and hi come out
- * of the same loop (numpy's min and max cost microseconds a call). */
+ * of the same loop (numpy's min and max cost microseconds a call).  Where
+ * the references are one run lo, lo + 1, ..., hi - 1 in this order (a
+ * master's block of variables declared one after the other), vr is None:
+ * the slave copies a slice, not a gather by index. */
 static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr, size_t nvr,
                         const void *values, size_t itemsize, int writable)
 {
-    if (nvr > u->n_refs) {
-        long long *grown = realloc(u->refs, nvr * sizeof(long long));
-        if (grown == NULL) {
-            PyErr_NoMemory();
-            return -1;
-        }
-        u->refs = grown;
-        u->n_refs = nvr;
-    }
     fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[0] : 0;
+    int run = 1;
     for (size_t i = 0; i < nvr; i++) {
         fmi2ValueReference x = vr[i];
-        u->refs[i] = x;
+        run &= (unsigned long long)x == (unsigned long long)vr[0] + i;
         lo = x < lo ? x : lo;
         hi = x > hi ? x : hi;
     }
-    PyObject *a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
+    PyObject *a = NULL;
+    if (run && nvr) {
+        Py_INCREF(Py_None);
+        a = Py_None;
+    } else {
+        if (nvr > u->n_refs) {
+            long long *grown = realloc(u->refs, nvr * sizeof(long long));
+            if (grown == NULL) {
+                PyErr_NoMemory();
+                return -1;
+            }
+            u->refs = grown;
+            u->n_refs = nvr;
+        }
+        for (size_t i = 0; i < nvr; i++)
+            u->refs[i] = vr[i];
+        a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
+    }
     PyObject *b = view(values, nvr * itemsize, writable ? PyBUF_WRITE : PyBUF_READ);
     PyObject *pl = PyLong_FromUnsignedLong(lo);
     PyObject *ph = PyLong_FromUnsignedLongLong(nvr ? (unsigned long long)hi + 1 : 0);
@@ -462,6 +475,10 @@ static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr,
     Py_XDECREF(ph);
     int ok = r != NULL;
     Py_XDECREF(r);
+    if (a == Py_None) {
+        Py_DECREF(a);
+        a = NULL;
+    }
     if (ok) {
         if (release(a) < 0 || release(b) < 0)
             ok = 0;
