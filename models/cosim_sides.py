@@ -182,6 +182,9 @@ class StructureSide:
         self.sys = ssys
         self.gravity = np.asarray(gravity, float)
         self.Ju, self.Jv = sla.block_diag(*Ju), sla.block_diag(*Jv)
+        # the blocks themselves for the step's products: a product by axle
+        # (_by_axle) costs the blocks' entries, not the whole matrix's
+        self._J = (np.array(Ju, float), np.array(Jv, float))
         ports, Qw, Qx = [], [], []
         w = vehicle.WHEELSETS
         for i, c in enumerate(car_params):
@@ -196,6 +199,13 @@ class StructureSide:
         self.solver = CoupledSolver(ssys, port, car_types, dt)
         self.Qw, self.Qx = sla.block_diag(*Qw), sla.block_diag(*Qx)
         n_q = self.Qw.shape[0]
+        # Qx picks a wheelset state into a row of q (lateral, yaw: one 1 in
+        # the rows it fills, Qw none there): q[rows] = x_w[cols], no product
+        rx, cx = np.nonzero(self.Qx)
+        self._Qx_pick = None
+        if (np.all(self.Qx[rx, cx] == 1.0) and len(set(rx.tolist())) == len(rx)
+                and not np.any(self.Qw[rx])):
+            self._Qx_pick = (rx, cx)
         lanes = len(self.gravity)
         self.f_state0 = np.zeros((n_q, lanes))
         self.f_state_rate = np.zeros((n_q, lanes))
@@ -242,13 +252,25 @@ class StructureSide:
         s, nv = self.solver, self.solver.nv
         ops, vals = st.ops, st.values
         u, ud, ua = st.X[nv:], st.V[nv:], st.A[nv:]
-        w, wd = coupling.port_inputs(ops, s.speed, u, ud, vals, st.rows)
+        # the vertical contact inputs (all that Qw takes)
+        w, wd = coupling.port_inputs(ops, s.speed, u, ud, vals, st.rows, vertical=True)
         wdd = coupling.wheel_vertical_accelerations(ops, s.speed, u, ud, ua, vals, st.rows)
-        n = self.sys.contacts.n
-        q = self.Qw @ w[:n] + self.Qx @ st.X[:nv]
-        qd = self.Qw @ wd[:n] + self.Qx @ st.V[:nv]
-        qdd = self.Qw @ wdd + self.Qx @ st.A[:nv]
-        return q, qd, qdd
+        return tuple(self._q_of(a, x[:nv]) for a, x in ((w, st.X), (wd, st.V), (wdd, st.A)))
+
+    def _q_of(self, w, xw):
+        """Qw w + Qx x_w (Qx a pick where it is one: the same values)."""
+        if self._Qx_pick is None:
+            return self.Qw @ w + self.Qx @ xw
+        rx, cx = self._Qx_pick
+        q = self.Qw @ w
+        q[rx] += xw[cx]
+        return q
+
+    def _by_axle(self, which: int, x):
+        """J x for J = Ju (which 0) or Jv (1), block by block:
+        (n_axles, 4, 4) @ (n_axles, 4, lanes)."""
+        blocks = self._J[which]
+        return np.matmul(blocks, x.reshape(len(blocks), 4, -1)).reshape(x.shape)
 
     def static_motion(self):
         """q and q' of the static state (no irregularity), for the vehicle's
@@ -267,7 +289,9 @@ class StructureSide:
         wheelset motion of the current state (or ``motion``):
         f_state = f - Ju q - Jv q'."""
         q, qd, _ = self.motion() if motion is None else motion
-        return f - self.Ju @ q - self.Jv @ qd
+        out = f - self._by_axle(0, q)
+        out -= self._by_axle(1, qd)
+        return out
 
     def freeze(self, t: float, f, f_rate=None, motion=None) -> None:
         """Take the suspension forces f (and rates) received at t, the start
@@ -276,8 +300,11 @@ class StructureSide:
         motion = self.motion() if motion is None else motion
         self.f_state0 = self.f_state_from(f, motion)
         _, qd, qdd = motion
-        self.f_state_rate = (np.zeros_like(self.f_state0) if f_rate is None
-                       else f_rate - self.Ju @ qd - self.Jv @ qdd)
+        if f_rate is None:
+            self.f_state_rate = np.zeros_like(self.f_state0)
+        else:
+            self.f_state_rate = f_rate - self._by_axle(0, qd)
+            self.f_state_rate -= self._by_axle(1, qdd)
         self.t_f_state = t
         self.st = self._with_f_state(self.f_state_at(self.st.t))
 
@@ -289,7 +316,8 @@ class StructureSide:
             return self._made(self.solver.begin(self.excitation, self.gravity, st.X, st.V,
                                                 f_state), f_state)
         if self._F_with is not None and self._F_with[0] is st:
-            F = st.F + self.solver.load_f_state(st.ops, f_state - self._F_with[1])
+            F = self.solver.load_f_state(st.ops, f_state - self._F_with[1])
+            F += st.F  # (a new array: the sum in place, the same values)
         else:
             F = self.solver.load(st.t, st.ops, st.values, self.gravity, f_state)
         return self._made(Step(st.t, st.X, st.V, st.A, F, st.ops, st.values, st.rows),

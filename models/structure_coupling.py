@@ -90,16 +90,24 @@ def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> n
     return ops.L.T @ (Eu @ r + Ev @ dr) - ops.Hz.T @ (static + inertia) + S @ ag
 
 
-def port_inputs(ops, speed: float, u, ud, values, rows=None):
+def port_inputs(ops, speed: float, u, ud, values, rows=None, vertical: bool = False):
     """Port inputs [w; eta] and their rates at the contacts from the
     structure state (material derivative following the contact); ``rows``:
     the state's contact rows (models.coupled_solver.ContactRows), if known,
-    in place of the products with u and u'."""
+    in place of the products with u and u'.  ``vertical``: w alone (the
+    first n rows, the same values)."""
     r, dr, _ = irregularity_inputs(values)
     if rows is not None:
         R = rows.R
+        if vertical:
+            n = rows.n
+            return rows.u[:n] + r[:n], rows.v[:n] + speed * rows.u[R:R + n] + dr[:n]
         return rows.u[:R] + r, rows.v[:R] + speed * rows.u[R:2 * R] + dr
-    return ops.L @ u + r, ops.L @ ud + speed * (ops.L1 @ u) + dr
+    w, wd = ops.L @ u + r, ops.L @ ud + speed * (ops.L1 @ u) + dr
+    if vertical:
+        n = ops.Hz.shape[0]
+        return w[:n], wd[:n]
+    return w, wd
 
 
 def rail_vertical_accelerations(ops, speed: float, u, ud, ua, rows=None):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from railquake.fmus import interface as nm
-from railquake.fmus.base import C, I, V, VectorSlave
+from railquake.fmus.base import C, I, Slots, V, VectorSlave
 from railquake.fmus.common import SignalExcitation, scenario_params
 from railquake.models import seismic, variants, vehicle
 from railquake.models.channels import structure_side_channels
@@ -87,6 +87,14 @@ class SlabTrackBridge(VectorSlave):
         ssys_channels = structure_side_channels(p0, train)
         self.i_ch = self.lane_block([c.name for c in ssys_channels], causality=C.output)
         self._units(ssys_channels)
+        # the same variables for the step's reads and writes: each lane block
+        # is a run of references, so a view of the values, not a gather
+        self.s_f = [Slots(b) for b in self.i_f]
+        self.s_r = {key: Slots(b) for key, b in self.i_r.items()}
+        self.s_g = {key: Slots(b) for key, b in self.i_g.items()}
+        self.s_q = [Slots(b) for b in self.i_q]
+        self.s_qa = [Slots(b) for b in self.i_qa]
+        self.s_ch = Slots(self.i_ch)
         self.output_group(np.concatenate([b.ravel() for b in self.i_q]), self._motion_out)
         self.output_group(np.concatenate([b.ravel() for b in self.i_qa]), self._ahead_out)
         self.output_group(self.i_ch, self._channels_out)
@@ -131,13 +139,15 @@ class SlabTrackBridge(VectorSlave):
         self._eq_done = False
 
     def _read_excitation(self, t, h=0.0, first=False):
-        rr = self._r
-        r = {s: tuple(rr[self.i_r[(s, o)]] for o in range(3)) for s in TRACK}
-        g = {q: tuple(rr[self.i_g[(q, o)]] for o in range(2)) for q in GROUND}
+        rr = self._r  # (views: the signals take copies)
+        r = {s: tuple(self.s_r[(s, o)].read(rr) for o in range(3)) for s in TRACK}
+        g = {q: tuple(self.s_g[(q, o)].read(rr) for o in range(2)) for q in GROUND}
         self.exc.set(t, r, g, h, first)
 
     def _forces(self):
-        return self._r[self.i_f[0]], self._r[self.i_f[1]]
+        """The suspension forces and their rates received (views of the
+        inputs: what takes them computes from them at once)."""
+        return self.s_f[0].read(self._r), self.s_f[1].read(self._r)
 
     def _motion_out(self):
         side = self.side
@@ -149,14 +159,14 @@ class SlabTrackBridge(VectorSlave):
                              fr if self._eq_done else None)
             self._eq_done = True
             q, qd = side.static_motion()
-            self._r[self.i_q[0]] = q
-            self._r[self.i_q[1]] = qd
+            self.s_q[0].write(self._r, q)
+            self.s_q[1].write(self._r, qd)
             # the accelerations the run starts with (a master that hands
             # these values over last gives the vehicle the same as at t = 0)
-            self._r[self.i_q[2]] = side.motion()[2]
+            self.s_q[2].write(self._r, side.motion()[2])
             return
         for o, v in enumerate(side.motion()):
-            self._r[self.i_q[o]] = v
+            self.s_q[o].write(self._r, v)
 
     def _predict(self, forces=None) -> None:
         """lookahead = 1: the wheelset motion at the end of the coming
@@ -188,8 +198,8 @@ class SlabTrackBridge(VectorSlave):
         else:
             self.compute_group(self._motion_out)
             q, qd = taylor(*(self._r[b] for b in self.i_q), h)
-        self._r[self.i_qa[0]] = q
-        self._r[self.i_qa[1]] = qd
+        self.s_qa[0].write(self._r, q)
+        self.s_qa[1].write(self._r, qd)
 
     def _channels_out(self):
         """The channels at the current instant (the vertical wheel-rail force
@@ -199,7 +209,7 @@ class SlabTrackBridge(VectorSlave):
         if self._phase != "running":
             return
         f = self._forces()[0] if self.inputs_fresh else None
-        self._r[self.i_ch] = self.side.outputs(f)
+        self.s_ch.write(self._r, self.side.outputs(f))
 
     def initial_state(self):
         self._read_excitation(0.0, first=True)
