@@ -403,7 +403,7 @@ def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.tom
     master.fmu_unit.CHUNK values (what the master does): nanoseconds per
     value, our slave's Python side included."""
     marshal_sweep(reps=reps)
-    chunk = fmu_unit.CHUNK
+    chunk, buffer_chunk = fmu_unit.CHUNK, fmu_unit.BUFFER_CHUNK
     for path, n_lanes in cases:
         p = params(path)
         p["run"]["lanes"] = n_lanes
@@ -419,13 +419,13 @@ def part_marshal(cases=(("scenarios/quick.toml", 129), ("scenarios/paper_7_1.tom
                 lk.src.get(lk.get)  # the outputs computed once
                 out = {}
                 for label, size in (("one_call", 10**9), ("slices", chunk)):
-                    fmu_unit.CHUNK = size
+                    fmu_unit.CHUNK = fmu_unit.BUFFER_CHUNK = size
                     get, put = lk.src.block(lk.names), lk.dst.block(lk.names)
                     per = lambda fn: (min(timeit.repeat(fn, number=reps, repeat=5)) / reps
                                       / len(lk.names))
                     out[f"get_ns_{label}"] = 1e9 * per(lambda: lk.src.get(get))
                     out[f"set_ns_{label}"] = 1e9 * per(lambda: lk.dst.set(put, get.val))
-                fmu_unit.CHUNK = chunk
+                fmu_unit.CHUNK, fmu_unit.BUFFER_CHUNK = chunk, buffer_chunk
                 report(f"marshal {Path(path).stem} {name}", lanes=n_lanes,
                        values=len(lk.names), chunk=chunk, layer=fmu_layer(lk.src.path), **out)
     list_conversion(chunk, reps)
@@ -567,12 +567,12 @@ def main() -> None:
                     help="paper-pem: only this form (default: both)")
     ap.add_argument("--chunk", type=int,
                     help="values per fmi2GetReal / fmi2SetReal call of the master "
-                         "(master.fmu_unit.CHUNK; default: its value)")
+                         "(master.fmu_unit.CHUNK and BUFFER_CHUNK; default: their values)")
     ap.add_argument("--samples", type=int,
                     help="paper-mcm: samples in its one batch (default 64)")
     args = ap.parse_args()
     if args.chunk:
-        fmu_unit.CHUNK = args.chunk
+        fmu_unit.CHUNK = fmu_unit.BUFFER_CHUNK = args.chunk
     for name in args.part or ["A", "B", "quick"]:
         if name == "paper-pem" and args.combine:
             part_paper_pem((args.combine,))

@@ -50,7 +50,10 @@ class Link:
     def __init__(self, src: FmuUnit, dst: FmuUnit, names: list):
         self.src, self.dst, self.names = src, dst, names
         self.get = src.block(names)
-        self.put = dst.block(names)
+        # the inputs set from the buffer the outputs are read into (no copy
+        # between; a VehicleInstances unit keeps its own, in lane order)
+        self.put = (dst.block(names, self.get.val) if isinstance(dst, FmuUnit)
+                    else dst.block(names))
 
     def transfer(self) -> None:
         self.dst.set(self.put, self.src.get(self.get))
@@ -153,6 +156,8 @@ class CosimEngine:
 class CosimRun:
     """One batch through the three units: loaded, wired and initialized at
     entry, freed at exit."""
+
+    _q_bound = None  # (bound, |q|, |q| < bound) of _check, made at its first call
 
     def __init__(self, engine: CosimEngine, table: dict, gravity):
         """table: the excitation unit's integer lane table, gravity 0/1 per
@@ -299,9 +304,17 @@ class CosimRun:
     def _check(self, t: float) -> None:
         """Wheelset displacements must stay finite and below q_limit m (or rad)."""
         q = self.q_block.val
-        bad_mask = ~np.isfinite(q) | (self.q_disp & (np.abs(q) >= self.q_limit))
-        if not bad_mask.any():
+        if self._q_bound is None:
+            # the bound of |q| per value: q_limit for a displacement, inf for
+            # a rate (finite is all it must be); |q| < bound fails for nan
+            # and inf, so one comparison is the whole check
+            self._q_bound = (np.where(self.q_disp, self.q_limit, np.inf), np.empty(len(q)),
+                             np.empty(len(q), dtype=bool))
+        bound, q_abs, ok = self._q_bound
+        np.less(np.abs(q, out=q_abs), bound, out=ok)
+        if ok.all():
             return
+        bad_mask = ~np.isfinite(q) | (self.q_disp & (np.abs(q) >= self.q_limit))
         bad = int(np.argmax(bad_mask))
         name = self.l_q.names[bad]
         raise CosimDivergence(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ctypes
 import itertools
+import json
+import os
 import shutil
 import weakref
 import zipfile
@@ -18,17 +20,22 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2ValueReference)
 from fmpy import calloc, free
 
+from railquake.fmus.base import CONFIG
+from railquake.fmus.native import COMPILED
+
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
-# values per fmi2GetReal / fmi2SetReal call.  With our units' FMI layer
-# (values by buffer) slices and one call cost the same per value (the quick
-# case's links, 3096-12 384 values: 4.1-5.9 ns read, 5.8-8.9 ns written
-# either way, `bench_engines.py --part marshal`, docs/performance.md "Values
-# by buffer").  With pythonfmu's stock binary (the fallback, and a user's
-# pythonfmu vehicle) long calls inside a step cost more per value than
-# slices (a paper batch of 201 lanes: 57-150 against 53-74 ms per step), so
-# a block still goes in slices.
+# values per fmi2GetReal / fmi2SetReal call.  With pythonfmu's stock binary
+# (the fallback, and a user's pythonfmu vehicle) long calls inside a step
+# cost more per value than slices (a paper batch of 201 lanes: 57-150
+# against 53-74 ms per step), so a block goes in slices.  With our units'
+# FMI layer (values by buffer) slices and one call cost the same per value
+# (the quick case's links, 3096-12 384 values: 4.1-5.9 ns read, 5.8-8.9 ns
+# written either way, `bench_engines.py --part marshal`, docs/performance.md
+# "Values by buffer"), and each call costs its fixed part (some 10 us): a
+# block goes in one call (BUFFER_CHUNK values at most).
 CHUNK = 8192
+BUFFER_CHUNK = 1 << 24
 
 
 _MESSAGES: dict = {}  # a unit's componentEnvironment -> its list of messages
@@ -55,13 +62,14 @@ class Block:
 
     vr: np.ndarray
     val: np.ndarray
+    chunk: int = 0  # values per call (0: CHUNK)
 
     def __post_init__(self):
-        vr, val = self.vr.ctypes.data, self.val.ctypes.data
+        vr, val, chunk = self.vr.ctypes.data, self.val.ctypes.data, self.chunk or CHUNK
         self.slices = [(ctypes.cast(vr + i * self.vr.itemsize, _P_VR),
-                        min(CHUNK, len(self.vr) - i),
+                        min(chunk, len(self.vr) - i),
                         ctypes.cast(val + i * self.val.itemsize, _P_R))
-                       for i in range(0, len(self.vr), CHUNK)]
+                       for i in range(0, len(self.vr), chunk)]
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,9 +123,23 @@ class UnitFile:
         self.vars = {v.name: v for v in self.variables}
         self.dir = extract(self.path)
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.dir, True)
+        self.buffers = carries_buffer_layer(self.dir)
 
     def close(self) -> None:
         self._cleanup()
+
+
+def carries_buffer_layer(folder) -> bool:
+    """Whether the FMU extracted in ``folder`` carries our compiled FMI layer
+    (values by buffer), as its railquake_fmu.json records (fmus.build); a
+    user's FMU has no such file."""
+    path = os.path.join(folder, "resources", CONFIG)
+    try:
+        with open(path) as fh:
+            layer = json.load(fh).get("fmi_layer", "")
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(layer, str) and layer.startswith(COMPILED + " ")
 
 
 class FmuUnit:
@@ -168,9 +190,16 @@ class FmuUnit:
                 if (causality is None or v.causality == causality)
                 and (kind is None or v.type == kind)]
 
-    def block(self, names) -> Block:
+    def block(self, names, val=None) -> Block:
+        """The Block of ``names``; ``val``: its value buffer (float64, one
+        per name; default a new one), e.g. another unit's block of the same
+        names, so that a link sets the values it read without a copy."""
         vr = np.array([self.vars[n].valueReference for n in names], dtype=np.uint32)
-        return Block(vr, np.zeros(len(vr)))
+        if val is None:
+            val = np.zeros(len(vr))
+        elif val.shape != (len(vr),) or val.dtype != np.float64 or not val.flags.c_contiguous:
+            raise ValueError("a block's buffer holds one float64 per name, contiguous")
+        return Block(vr, val, BUFFER_CHUNK if self.file.buffers else CHUNK)
 
     # ---------------------------------------------------------------- I/O
     def get(self, b: Block) -> np.ndarray:
@@ -181,7 +210,8 @@ class FmuUnit:
         return b.val
 
     def set(self, b: Block, values) -> None:
-        b.val[:] = values
+        if values is not b.val:  # (a link's blocks share one buffer)
+            b.val[:] = values
         c = self.fmu.component
         for p_vr, n, p_val in b.slices:
             if self._set_real(c, p_vr, n, p_val) > 1:

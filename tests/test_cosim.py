@@ -174,6 +174,7 @@ def test_a_block_crosses_in_slices(tmp_path_factory, monkeypatch):
         st, names = run.u["structure"], run.l_q.names
         whole = st.get(st.block(names)).copy()
         monkeypatch.setattr(fmu_unit, "CHUNK", 7)
+        monkeypatch.setattr(fmu_unit, "BUFFER_CHUNK", 7)  # (our layer: one call a block)
         sliced = st.block(names)
         assert len(sliced.slices) == -(-len(names) // 7) > 1
         assert np.array_equal(st.get(sliced), whole)
@@ -182,6 +183,7 @@ def test_a_block_crosses_in_slices(tmp_path_factory, monkeypatch):
         values = np.arange(1.0, len(inputs) + 1)
         veh.set(veh.block(inputs), values)
         monkeypatch.setattr(fmu_unit, "CHUNK", 10**9)
+        monkeypatch.setattr(fmu_unit, "BUFFER_CHUNK", 10**9)
         assert np.array_equal(veh.get(veh.block(inputs)), values)
 
 
