@@ -152,6 +152,14 @@ def test_a_block_of_values_round_trips_exactly(compiled):
         ext = np.resize(np.array([2**31 - 1, -2**31, 0, -1], dtype=np.int32), len(ints))
         u.fmu.setInteger(list(vr), ext.tolist())
         assert u.fmu.getInteger(list(vr)) == ext.tolist()
+        # a run of references (it crosses as a slice) past the last Real is
+        # an error, not a short read
+        last = max(v.valueReference for v in u.variables if v.type == "Real")
+        for refs in ([last, last + 1], [last + 1]):
+            with pytest.raises(FMICallException):
+                u.fmu.getReal(refs)
+            with pytest.raises(FMICallException):
+                u.fmu.setReal(refs, [0.0] * len(refs))
     finally:
         u.close()
 
