@@ -434,21 +434,30 @@ static int release(PyObject *mv)
  * more than this loop), in a buffer of the instance's; lo and hi come out
  * of the same loop (numpy's min and max cost microseconds a call).  Where
  * the references are one run lo, lo + 1, ..., hi - 1 in this order (a
- * master's block of variables declared one after the other), vr is None:
- * the slave copies a slice, not a gather by index. */
+ * master's block of variables declared one after the other; is_run), vr is
+ * None and no reference is copied: the slave copies a slice, not a gather
+ * by index. */
+static int is_run(const fmi2ValueReference *vr, size_t nvr)
+{
+    /* vr[i] == vr[0] + i for every i: the differences or-ed together, four
+     * at a time (no branch per value; 64-bit, so a run cannot wrap) */
+    unsigned long long acc = 0, v0 = vr[0];
+    size_t i = 0;
+    for (; i + 4 <= nvr; i += 4)
+        acc |= (vr[i] ^ (v0 + i)) | (vr[i + 1] ^ (v0 + i + 1)) | (vr[i + 2] ^ (v0 + i + 2))
+            | (vr[i + 3] ^ (v0 + i + 3));
+    for (; i < nvr; i++)
+        acc |= vr[i] ^ (v0 + i);
+    return acc == 0;
+}
+
 static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr, size_t nvr,
                         const void *values, size_t itemsize, int writable)
 {
-    fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[0] : 0;
-    int run = 1;
-    for (size_t i = 0; i < nvr; i++) {
-        fmi2ValueReference x = vr[i];
-        run &= (unsigned long long)x == (unsigned long long)vr[0] + i;
-        lo = x < lo ? x : lo;
-        hi = x > hi ? x : hi;
-    }
+    fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[nvr - 1] : 0;
+    int run = nvr && is_run(vr, nvr);
     PyObject *a = NULL;
-    if (run && nvr) {
+    if (run) {
         Py_INCREF(Py_None);
         a = Py_None;
     } else {
@@ -461,8 +470,12 @@ static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr,
             u->refs = grown;
             u->n_refs = nvr;
         }
-        for (size_t i = 0; i < nvr; i++)
-            u->refs[i] = vr[i];
+        for (size_t i = 0; i < nvr; i++) {
+            fmi2ValueReference x = vr[i];
+            u->refs[i] = x;
+            lo = x < lo ? x : lo;
+            hi = x > hi ? x : hi;
+        }
         a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
     }
     PyObject *b = view(values, nvr * itemsize, writable ? PyBUF_WRITE : PyBUF_READ);
