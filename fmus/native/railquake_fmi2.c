@@ -7,7 +7,8 @@
  * value references and the values as buffers over the caller's arrays
  * (memoryviews that numpy wraps without a copy), through the slave's
  * get_real_into(vr, out, lo, hi) / set_real_from(vr, values, lo, hi) and
- * the Integer pair, not as Python lists of one object per value.
+ * the Integer pair, not as Python lists of one object per value (vr None:
+ * the references are the run lo, ..., hi - 1, call_buffers).
  *
  * Python: the layer needs the CPython major.minor it was compiled against
  * (RQ_PY_VERSION).  In a process that runs another Python, fmi2Instantiate
@@ -431,27 +432,52 @@ static int release(PyObject *mv)
  * success.  The value references arrive as 64-bit integers (numpy's index
  * type: indexing with 32-bit ones costs it a conversion of every index,
  * more than this loop), in a buffer of the instance's; lo and hi come out
- * of the same loop (numpy's min and max cost microseconds a call). */
+ * of the same loop (numpy's min and max cost microseconds a call).  Where
+ * the references are one run lo, lo + 1, ..., hi - 1 in this order (a
+ * master's block of variables declared one after the other; is_run), vr is
+ * None and no reference is copied: the slave copies a slice, not a gather
+ * by index. */
+static int is_run(const fmi2ValueReference *vr, size_t nvr)
+{
+    /* vr[i] == vr[0] + i for every i: the differences or-ed together, four
+     * at a time (no branch per value; 64-bit, so a run cannot wrap) */
+    unsigned long long acc = 0, v0 = vr[0];
+    size_t i = 0;
+    for (; i + 4 <= nvr; i += 4)
+        acc |= (vr[i] ^ (v0 + i)) | (vr[i + 1] ^ (v0 + i + 1)) | (vr[i + 2] ^ (v0 + i + 2))
+            | (vr[i + 3] ^ (v0 + i + 3));
+    for (; i < nvr; i++)
+        acc |= vr[i] ^ (v0 + i);
+    return acc == 0;
+}
+
 static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr, size_t nvr,
                         const void *values, size_t itemsize, int writable)
 {
-    if (nvr > u->n_refs) {
-        long long *grown = realloc(u->refs, nvr * sizeof(long long));
-        if (grown == NULL) {
-            PyErr_NoMemory();
-            return -1;
+    fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[nvr - 1] : 0;
+    int run = nvr && is_run(vr, nvr);
+    PyObject *a = NULL;
+    if (run) {
+        Py_INCREF(Py_None);
+        a = Py_None;
+    } else {
+        if (nvr > u->n_refs) {
+            long long *grown = realloc(u->refs, nvr * sizeof(long long));
+            if (grown == NULL) {
+                PyErr_NoMemory();
+                return -1;
+            }
+            u->refs = grown;
+            u->n_refs = nvr;
         }
-        u->refs = grown;
-        u->n_refs = nvr;
+        for (size_t i = 0; i < nvr; i++) {
+            fmi2ValueReference x = vr[i];
+            u->refs[i] = x;
+            lo = x < lo ? x : lo;
+            hi = x > hi ? x : hi;
+        }
+        a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
     }
-    fmi2ValueReference lo = nvr ? vr[0] : 0, hi = nvr ? vr[0] : 0;
-    for (size_t i = 0; i < nvr; i++) {
-        fmi2ValueReference x = vr[i];
-        u->refs[i] = x;
-        lo = x < lo ? x : lo;
-        hi = x > hi ? x : hi;
-    }
-    PyObject *a = view(u->refs, nvr * sizeof(long long), PyBUF_READ);
     PyObject *b = view(values, nvr * itemsize, writable ? PyBUF_WRITE : PyBUF_READ);
     PyObject *pl = PyLong_FromUnsignedLong(lo);
     PyObject *ph = PyLong_FromUnsignedLongLong(nvr ? (unsigned long long)hi + 1 : 0);
@@ -462,6 +488,10 @@ static int call_buffers(Unit *u, PyObject *method, const fmi2ValueReference *vr,
     Py_XDECREF(ph);
     int ok = r != NULL;
     Py_XDECREF(r);
+    if (a == Py_None) {
+        Py_DECREF(a);
+        a = NULL;
+    }
     if (ok) {
         if (release(a) < 0 || release(b) < 0)
             ok = 0;
