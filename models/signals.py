@@ -76,6 +76,23 @@ class Signal:
             return v0 + d * r0, r0
         return v0 + d * r0 + 0.5 * d * d * a0, r0 + d * a0
 
+    def instant(self, t: float):
+        """The end of the step t lands on (the tuple its values come from) if
+        ``at`` returns values given there, else None.  The tuples are never
+        changed in place, so one that is still this signal's gives the same
+        values as when it was seen: a caller may reuse what it made from them
+        (the vehicle unit's load at a step's end, the next step's start)."""
+        if not self.at_end or self.prev is None:
+            return None
+        t0, t1 = self.prev[0], self.cur[0]
+        h = t1 - t0
+        if h <= 0:
+            return None
+        s = (t - t0) / h
+        if abs(s) < _END or abs(s - 1) < _END:
+            return self.prev if s < 0.5 else self.cur
+        return None
+
     def accel_at(self, t: float):
         """Second derivative (held over the step, or from the Hermite
         polynomial: at the ends of a quintic the accelerations given)."""

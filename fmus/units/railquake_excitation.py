@@ -16,7 +16,7 @@ import numpy as np
 
 from railquake.fmus import interface as nm
 from railquake.fmus.base import C, V, VectorSlave
-from railquake.fmus.common import scenario_params
+from railquake.fmus.common import block_view, scenario_params
 from railquake.models import excitation as ex
 from railquake.models import seismic
 from railquake.models.outline import outline
@@ -66,16 +66,18 @@ class ExcitationGenerator(VectorSlave):
         self.x0 = self._r[self.i_x0].copy()
         lane = {k: self.lane_parameter(k) for k in ex.LANE_KEYS}
         self.gen = ex.lane_excitation(p, self.speed, lane)
+        # the outputs as Values over views of the value array (each block's
+        # references are contiguous, lane_block): the lanes' excitation is
+        # written there directly; made here, per instance (the declarations
+        # are shared)
+        r = self._r
+        track = [{s: block_view(r, self.i_r[(s, o)]) for s in ex.TRACK} for o in range(3)]
+        ground = [{g: block_view(r, self.i_g[(g, o)]) for g in ex.GROUND} for o in range(2)]
+        self.out = ex.Values(*track, *ground)
         self.t = 0.0
 
     def update_outputs(self):
-        vals = self.gen(self.t, self.x0 + self.speed * self.t, self.speed)
-        for s in ex.TRACK:
-            for o, arr in enumerate((vals.r[s], vals.dr[s], vals.ddr[s])):
-                self._r[self.i_r[(s, o)]] = arr
-        for g in ex.GROUND:
-            self._r[self.i_g[(g, 0)]] = vals.ag[g]
-            self._r[self.i_g[(g, 1)]] = vals.dag[g]
+        self.gen(self.t, self.x0 + self.speed * self.t, self.speed, out=self.out)
 
     def advance(self, t, h):
         self.t = t + h

@@ -21,7 +21,7 @@ import numpy as np
 
 from railquake.fmus import interface as nm
 from railquake.fmus.base import C, I, V, VectorSlave
-from railquake.fmus.common import scenario_params
+from railquake.fmus.common import block_view, scenario_params
 from railquake.models import variants, vehicle
 from railquake.models.ground import vehicle_takes_ground
 from railquake.models.channels import VehicleChannels
@@ -116,12 +116,26 @@ class TrainVehicle(VectorSlave):
         self.port = self._sprung(p, train, self.config.get("variant", "ice3_23dof"))
         self.stepper = VehicleSide(self.port, make_scheme(p), self.lanes,
                                    port_ground_force(self.port, p))
-        self.ground = ({g: Signal(bool(self.parameter("ground_at_step_end"))) for g in GROUND}
-                       if self.takes_ground else {})
+        # the ground accelerations of both directions as one (2, lanes) signal
+        # (elementwise, so the same values as one signal per direction)
+        self.ground = (Signal(bool(self.parameter("ground_at_step_end")))
+                       if self.takes_ground else None)
         self.gravity = self.lane_parameter("gravity").astype(float)
         self.at_end = bool(self.parameter("inputs_at_step_end"))
         self.ahead = bool(self.parameter("motion_ahead")) and not self.at_end
         self.signal = Signal(self.at_end or self.ahead)
+        # the inputs and outputs as views of the value array (each block's
+        # references are contiguous, lane_block): reads without a copy, writes
+        # by slice; made here, per instance (the declarations are shared)
+        r = self._r
+        self.v_q = [block_view(r, b) for b in self.i_q]
+        self.v_qa = [block_view(r, b) for b in self.i_qa]
+        self.v_f = [block_view(r, b) for b in self.i_f]
+        self.v_ch = block_view(r, self.i_ch)
+        # (2 directions, value and rate, lanes)
+        self.v_g = (block_view(r, np.array([[self.i_g[(g, o)] for o in range(2)] for g in GROUND]))
+                    if self.takes_ground else None)
+        self._load_end = None  # (inputs' instant, ground's instant, load) at a step's end
         self._publish(train)
         self._started = False
 
@@ -133,7 +147,9 @@ class TrainVehicle(VectorSlave):
         self._r[self.i_jac[1]] = Jv
 
     def _inputs(self):
-        return [self._r[self.i_q[o]] for o in range(3)]
+        """q, q', q'' as set: views of the value array (a caller that keeps
+        them copies them, as Signal does)."""
+        return self.v_q
 
     def _inputs_now(self):
         """The wheelset motion at the current instant: the inputs as set, or,
@@ -145,16 +161,22 @@ class TrainVehicle(VectorSlave):
         q, qd = self.signal.at(self.t)
         return q, qd, self.signal.accel_at(self.t)
 
-    def _ground_inputs(self, g: str):
-        return self._r[self.i_g[(g, 0)]], self._r[self.i_g[(g, 1)]]
+    def _ground_inputs(self):
+        """The ground accelerations as set, (2, lanes), and their rates."""
+        return self.v_g[:, 0], self.v_g[:, 1]
 
     def _ground_at(self, t: float):
         """Ground acceleration (2, lanes) and its rate at t of the current step
         (None, None: the vehicle takes none, wave passage)."""
-        if not self.ground:
+        if self.ground is None:
             return None, None
-        vals = [self.ground[g].at(t) for g in GROUND]
-        return np.array([v for v, _ in vals]), np.array([r for _, r in vals])
+        return self.ground.at(t)
+
+    def _load_at(self, t: float):
+        """The vehicle's load at instant t of the current step (the wheelset
+        motion and the ground acceleration there)."""
+        q, qd = self.signal.at(t)
+        return self.stepper.load(q, qd, self._ground_at(t)[0])
 
     def _forces_out(self):
         st = self.stepper
@@ -175,12 +197,12 @@ class TrainVehicle(VectorSlave):
             f = st.forces(q, qd)
             ag = self._ground_at(self.t) if self._started and self.ground else None
             fr = st.predicted_rates(q, qd, qdd, self.p["cosim"]["step"], ag)
-        self._r[self.i_f[0]] = f
-        self._r[self.i_f[1]] = fr
+        self.v_f[0][...] = f
+        self.v_f[1][...] = fr
 
     def _channels_out(self):
         ag = self._ground_at(self.t)[0] if self._started else None
-        self._r[self.i_ch] = self.vch.compute(self.stepper.a, None, ag)
+        self.v_ch[...] = self.vch.compute(self.stepper.a, None, ag)
 
     def initial_state(self):
         self.t = 0.0
@@ -193,8 +215,8 @@ class TrainVehicle(VectorSlave):
         """Equilibrium on the inputs present (the static rails the master's
         static iteration ended with), accelerations from them."""
         q, qd, qdd = self._inputs()
-        for g, sig in self.ground.items():
-            sig.start(0.0, *self._ground_inputs(g))
+        if self.ground is not None:
+            self.ground.start(0.0, *self._ground_inputs())
         self.stepper.equilibrium(q, qd, self.gravity)
         self.stepper.start(q, qd, self._ground_at(0.0)[0])
         self.signal.start(0.0, q, qd, qdd)
@@ -207,18 +229,31 @@ class TrainVehicle(VectorSlave):
             self._start()
         q, qd, qdd = self._inputs()
         if self.ahead:
-            self.signal.span(t, q, qd, t + h, *(self._r[b] for b in self.i_qa))
+            self.signal.span(t, q, qd, t + h, *self.v_qa)
         else:
             self.signal.update(t, q, qd, qdd, h=h)
-        for g, sig in self.ground.items():
-            sig.update(t, *self._ground_inputs(g), h=h)
+        if self.ground is not None:
+            self.ground.update(t, *self._ground_inputs(), h=h)
         st = self.stepper
+        # the load at an internal step's end is the next one's start: made
+        # once per instant; at the step's start it is the last step's end
+        # load when the inputs there are the values that load was made from
+        # (inputs at the step's end: the same objects, Signal.instant)
+        at_start = (self.signal.instant(t),
+                    self.ground.instant(t) if self.ground is not None else None)
+        end = self._load_end
+        if at_start[0] is not None and end is not None and end[0] is at_start[0] \
+                and end[1] is at_start[1]:
+            fa = end[2]
+        else:
+            fa = self._load_at(t)
         for j in range(m):
-            ta, tb = t + j * dt, t + (j + 1) * dt
-            qa, qda = self.signal.at(ta)
-            qb, qdb = self.signal.at(tb)
-            st.step(st.load(qa, qda, self._ground_at(ta)[0]),
-                    st.load(qb, qdb, self._ground_at(tb)[0]))
+            tb = t + (j + 1) * dt
+            fb = self._load_at(tb)
+            st.step(fa, fb)
+            fa = fb
+        self._load_end = (self.signal.instant(tb),
+                          self.ground.instant(tb) if self.ground is not None else None, fb)
         if not np.isfinite(st.x).all():
             raise FloatingPointError(f"vehicle state became non-finite at t = {t + h:.4f} s")
         self.t = t + h
@@ -227,12 +262,14 @@ class TrainVehicle(VectorSlave):
         if self.stepper is None:
             return None
         return (self.stepper.state(), self.signal.state(), getattr(self, "t", 0.0),
-                self._started, {g: s.state() for g, s in self.ground.items()})
+                self._started, None if self.ground is None else self.ground.state())
 
     def restore_extra_state(self, extra):
         if extra is not None:
             self.stepper.restore(extra[0])
             self.signal.restore(extra[1])
             self.t, self._started = extra[2:4]
-            for g, s in self.ground.items():
-                s.restore(extra[4][g])
+            if self.ground is not None:
+                self.ground.restore(extra[4])
+            self._load_end = None
+

@@ -20,8 +20,10 @@ class Zero:
     def __init__(self, lanes: int = 1, n_supports: int | None = None):
         self.lanes, self.n_supports = lanes, n_supports
 
-    def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        return zeros(len(x_axles), self.lanes, self.n_supports)
+    def __call__(self, t: float, x_axles: np.ndarray, speed: float,
+                 out: Values | None = None) -> Values:
+        return zeros(len(x_axles), self.lanes, self.n_supports) if out is None \
+            else _zeroed(out)
 
 
 def _arrival(t: float, delays) -> np.ndarray | float:
@@ -35,6 +37,26 @@ def _n_supports(delays) -> int | None:
     return None if delays is None else len(delays)
 
 
+def _zeroed(out: Values) -> Values:
+    """``out`` (a generator's ``out`` argument: Values of the shapes zeros
+    gives) set to zero in place."""
+    for d in (out.r, out.dr, out.ddr, out.ag, out.dag):
+        for a in d.values():
+            a.fill(0.0)
+    return out
+
+
+def _put(d: dict, s: str, v, on=None, into: bool = False) -> None:
+    """d[s] = v: at the lanes ``on`` only (None: all), into the array d[s]
+    (``into``: a generator's ``out``) or as v itself."""
+    if on is not None:
+        d[s][..., on] = v
+    elif into:
+        d[s][...] = v
+    else:
+        d[s] = v
+
+
 @dataclass
 class Harmonic:
     """Each lane carries one harmonic per process: amplitude A, wavenumber or
@@ -46,33 +68,55 @@ class Harmonic:
     p_seismic: dict = field(default_factory=dict)
     fade_in: float = 0.0
     delays: np.ndarray | None = None  # arrival at every support (wave passage), s
+    _on: list | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def lanes(self) -> int:
         return self.A.shape[1]
 
-    def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        out = zeros(len(x_axles), self.lanes, _n_supports(self.delays))
-        for i, s in enumerate(SOURCES):
-            A = self.A[i]
-            if not A.any():
-                continue
+    def __call__(self, t: float, x_axles: np.ndarray, speed: float,
+                 out: Values | None = None) -> Values:
+        """The Values at t; ``out``: Values (the shapes zeros gives) to write
+        them into, returned."""
+        into = out is not None
+        out = _zeroed(out) if into else zeros(len(x_axles), self.lanes,
+                                              _n_supports(self.delays))
+        for i, s, on in self._sources():
+            # only the lanes that carry process i (a pseudo-excitation lane
+            # carries one): the others are 0 (A = 0), as zeros gave them
+            A, k, phi = self.A[i], self.k[i], self.phi[i]
+            if on is not None:
+                A, k, phi = A[on], k[on], phi[on]
             if s in TRACK:
-                ph = self.k[i][None, :] * x_axles[:, None] + self.phi[i][None, :]
+                ph = k[None, :] * x_axles[:, None] + phi[None, :]
                 c, sn = np.cos(ph), np.sin(ph)
-                kv = self.k[i] * speed
-                out.r[s], out.dr[s], out.ddr[s] = faded(
-                    t, self.fade_in, A * c, -A * kv * sn, -A * kv**2 * c)
+                kv = k * speed
+                vals = faded(t, self.fade_in, A * c, -A * kv * sn, -A * kv**2 * c)
+                dst = (out.r, out.dr, out.ddr)
             else:
                 # delayed at support k: g(t - tau_k) A cos(w (t - tau_k) + phi), the
                 # pseudo-excitation times the phase factor exp(-i w tau_k)
                 ts = _arrival(t, self.delays)
                 g = seismic.modulation(ts, self.p_seismic)
                 gd = seismic.modulation_rate(ts, self.p_seismic)
-                ph = self.k[i] * ts + self.phi[i]
-                out.ag[s] = g * A * np.cos(ph)
-                out.dag[s] = A * (gd * np.cos(ph) - g * self.k[i] * np.sin(ph))
+                ph = k * ts + phi
+                vals = (g * A * np.cos(ph), A * (gd * np.cos(ph) - g * k * np.sin(ph)))
+                dst = (out.ag, out.dag)
+            for d, v in zip(dst, vals):
+                _put(d, s, v, on, into)
         return out
+
+    def _sources(self):
+        """(i, source, lanes) of the processes some lane carries: lanes None
+        for all of them, else the indices of those with A != 0 (made once;
+        A is not changed after construction)."""
+        if self._on is None:
+            self._on = []
+            for i, s in enumerate(SOURCES):
+                nz = np.flatnonzero(self.A[i])
+                if len(nz):
+                    self._on.append((i, s, None if len(nz) == self.lanes else nz))
+        return self._on
 
 
 @dataclass
@@ -90,16 +134,22 @@ class Sampled:
     def lanes(self) -> int:
         return next(iter(self.Z.values())).shape[1]
 
-    def __call__(self, t: float, x_axles: np.ndarray, speed: float) -> Values:
-        out = zeros(len(x_axles), self.lanes, _n_supports(self.delays))
+    def __call__(self, t: float, x_axles: np.ndarray, speed: float,
+                 out: Values | None = None) -> Values:
+        """The Values at t; ``out``: Values (the shapes zeros gives) to write
+        them into, returned."""
+        into = out is not None
+        out = _zeroed(out) if into else zeros(len(x_axles), self.lanes,
+                                              _n_supports(self.delays))
         for s, Z in self.Z.items():
             k = self.k[s]
             if s in TRACK:
                 E = np.exp(1j * x_axles[:, None] * k[None, :])
                 kv = (1j * k * speed)[:, None]
-                out.r[s], out.dr[s], out.ddr[s] = faded(
-                    t, self.fade_in, (E @ Z).real, (E @ (kv * Z)).real,
-                    (E @ (kv**2 * Z)).real)
+                vals = faded(t, self.fade_in, (E @ Z).real, (E @ (kv * Z)).real,
+                             (E @ (kv**2 * Z)).real)
+                for d, v in zip((out.r, out.dr, out.ddr), vals):
+                    _put(d, s, v, into=into)
             else:
                 # the sample shifted at support k: a(t - tau_k)
                 ts = _arrival(t, self.delays)
@@ -108,6 +158,7 @@ class Sampled:
                 e = np.exp(1j * np.multiply.outer(ts, k))
                 if self.delays is not None:
                     e = e[:, 0]  # (n_supports, n_k)
-                out.ag[s] = g * (e @ Z).real
-                out.dag[s] = gd * (e @ Z).real + g * (e @ (1j * k[:, None] * Z)).real
+                _put(out.ag, s, g * (e @ Z).real, into=into)
+                _put(out.dag, s, gd * (e @ Z).real + g * (e @ (1j * k[:, None] * Z)).real,
+                     into=into)
         return out

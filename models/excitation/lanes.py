@@ -12,6 +12,7 @@ from ..seismic import n_supports
 from .generators import Zero
 from .mcm import sample_excitation
 from .pem import PemLane, pem_excitation
+from .values import Values
 
 
 MODES = {0: "zero", 1: "pseudo", 2: "sample"}
@@ -82,16 +83,46 @@ class LaneExcitation:
     def __init__(self, groups, lanes: int, n_supports: int | None = None):
         self.groups, self.lanes = groups, lanes  # [(lane indices, excitation)]
         self.n_supports = n_supports  # ground accelerations per support (wave passage)
+        # a group's lanes as a slice where they are a run (LaneSet's groups
+        # are): scattered without a fancy index; the lanes of no group are 0
+        self._at = [_run(idx) for idx, _ in groups]
+        covered = np.zeros(lanes, dtype=bool)
+        for idx, _ in groups:
+            covered[idx] = True
+        self._rest = np.flatnonzero(~covered)
+        # one group of every lane in order: its generator's Values are the batch's
+        self._whole = len(groups) == 1 and isinstance(self._at[0], slice) \
+            and self._at[0] == slice(0, lanes)
 
-    def __call__(self, t, x_axles, speed):
-        out = Zero(self.lanes, self.n_supports)(t, x_axles, speed)
-        for idx, gen in self.groups:
+    def __call__(self, t, x_axles, speed, out: Values | None = None):
+        """The Values of every lane; ``out``: Values (the shapes Zero gives:
+        a unit's outputs, say) to write them into, returned."""
+        if self._whole:
+            return self.groups[0][1](t, x_axles, speed, out=out)
+        if out is None:
+            out = Zero(self.lanes, self.n_supports)(t, x_axles, speed)
+        else:
+            for attr in _ATTRS:
+                for a in getattr(out, attr).values():
+                    a[..., self._rest] = 0.0
+        for (_, gen), at in zip(self.groups, self._at):
             v = gen(t, x_axles, speed)
-            for attr in ("r", "dr", "ddr", "ag", "dag"):
+            for attr in _ATTRS:
                 dst, src = getattr(out, attr), getattr(v, attr)
                 for s in dst:
-                    dst[s][..., idx] = src[s]
+                    dst[s][..., at] = src[s]
         return out
+
+
+_ATTRS = ("r", "dr", "ddr", "ag", "dag")
+
+
+def _run(idx):
+    """idx as a slice if it is a run of consecutive lanes, else idx."""
+    idx = np.asarray(idx)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
 
 
 def lane_excitation(p: dict, speed: float, lane: dict) -> LaneExcitation:
