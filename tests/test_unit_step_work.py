@@ -122,6 +122,14 @@ def test_lanes_of_mixed_modes_write_into_out_as_they_scatter():
     whole = ex.LaneSet(0, pem[:5]).excitation(p, speed)
     assert whole._whole
     _assert_same(whole(t, x, speed), whole.groups[0][1](t, x, speed))
+    # a batch of samples only: one group, whose generator may not write into out
+    samples = ex.LaneSet(0, [], range(4)).excitation(p, speed)
+    assert samples._whole
+    out = ex.zeros(len(x), 4)
+    for _, _, arr in _fields(out):
+        arr.fill(np.nan)
+    assert samples(t, x, speed, out=out) is out
+    _assert_same(out, samples.groups[0][1](t, x, speed))
 
 
 def test_a_signal_names_the_end_a_step_instant_lands_on():

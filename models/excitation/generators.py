@@ -17,6 +17,8 @@ class Zero:
     """No excitation (the mean-value run); n_supports: ground accelerations
     per support (wave passage), else one per lane."""
 
+    takes_out = True  # writes into a given Values (LaneExcitation's out)
+
     def __init__(self, lanes: int = 1, n_supports: int | None = None):
         self.lanes, self.n_supports = lanes, n_supports
 
@@ -69,6 +71,7 @@ class Harmonic:
     fade_in: float = 0.0
     delays: np.ndarray | None = None  # arrival at every support (wave passage), s
     _on: list | None = field(default=None, init=False, repr=False, compare=False)
+    takes_out = True  # writes into a given Values (LaneExcitation's out)
 
     @property
     def lanes(self) -> int:
@@ -129,6 +132,7 @@ class Sampled:
     p_seismic: dict
     fade_in: float = 0.0
     delays: np.ndarray | None = None  # arrival at every support (wave passage), s
+    takes_out = True  # writes into a given Values (LaneExcitation's out)
 
     @property
     def lanes(self) -> int:

@@ -98,7 +98,11 @@ class LaneExcitation:
         """The Values of every lane; ``out``: Values (the shapes Zero gives:
         a unit's outputs, say) to write them into, returned."""
         if self._whole:
-            return self.groups[0][1](t, x_axles, speed, out=out)
+            gen = self.groups[0][1]
+            if out is None:
+                return gen(t, x_axles, speed)
+            if getattr(gen, "takes_out", False):
+                return gen(t, x_axles, speed, out=out)
         if out is None:
             out = Zero(self.lanes, self.n_supports)(t, x_axles, speed)
         else:
