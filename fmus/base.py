@@ -74,6 +74,18 @@ def run_of(idx) -> slice | None:
     return slice(int(v[0]), int(v[0]) + len(v))
 
 
+def block_view(values: np.ndarray, idx) -> np.ndarray:
+    """values[idx] as a view of values, the shape of idx, for a block whose
+    references are a run (``run_of``; VectorSlave.lane_block declares one):
+    a unit reads its inputs there without a copy and writes its outputs by
+    slice.  The value array is allocated once per instance, so a view made
+    in build() stays valid."""
+    run = run_of(idx)
+    if run is None:
+        raise ValueError("the variables of a block are not contiguous")
+    return values[run].reshape(np.shape(idx))
+
+
 class Slots:
     """Variables at indices ``idx`` (any shape) of a values array: read as a
     view of it and written through one where they are a run (``run_of``: a

@@ -64,13 +64,3 @@ class SignalExcitation:
         for g, q in self.ground.items():
             q.restore(st[1][g])
 
-
-def block_view(r: np.ndarray, idx) -> np.ndarray:
-    """r[idx] as a view of r, the shape of idx (references contiguous in C
-    order, as VectorSlave.lane_block declares a block): a unit reads its
-    inputs there without a copy and writes its outputs by slice."""
-    idx = np.asarray(idx)
-    lo = int(idx.flat[0])
-    if not np.array_equal(idx.ravel(), np.arange(lo, lo + idx.size)):
-        raise ValueError("the variables of a block are not contiguous")
-    return r[lo:lo + idx.size].reshape(idx.shape)

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from railquake.fmus import interface as nm
-from railquake.fmus.base import C, V, VectorSlave
-from railquake.fmus.common import block_view, scenario_params
+from railquake.fmus.base import C, V, VectorSlave, block_view
+from railquake.fmus.common import scenario_params
 from railquake.models import excitation as ex
 from railquake.models import seismic
 from railquake.models.outline import outline

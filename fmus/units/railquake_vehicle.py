@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from railquake.fmus import interface as nm
-from railquake.fmus.base import C, I, V, VectorSlave
-from railquake.fmus.common import block_view, scenario_params
+from railquake.fmus.base import C, I, V, VectorSlave, block_view
+from railquake.fmus.common import scenario_params
 from railquake.models import variants, vehicle
 from railquake.models.ground import vehicle_takes_ground
 from railquake.models.channels import VehicleChannels
