@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
@@ -68,7 +69,7 @@ def _structure(p: dict, axles: Axles, log, read_dirs):
     per process for the same parameters and axles' span and count."""
     key = json.dumps([p, float(axles.span), int(axles.n_contacts)], sort_keys=True,
                      default=_digest)
-    if key not in _SHARED:
+    if key not in _SHARED or _file_gone(_SHARED[key][2]):
         _SHARED.clear()
         full = build_structure(p, axles.span)
         points = bridge_points(full, p)
@@ -81,6 +82,15 @@ def _structure(p: dict, axles: Axles, log, read_dirs):
                                          s["residual_order"], read_dirs)
         _SHARED[key] = (full, points, structure)
     return _SHARED[key]
+
+
+def _file_gone(structure) -> bool:
+    """Whether the file a kept reduction was read from is gone: a unit's
+    resources folder (read_dirs) lives as long as the host keeps the unit
+    extracted, and fmus.build copies the file into the next unit it builds,
+    so the entry is made again (from the cache, or the read_dirs now given)."""
+    path = getattr(structure, "cache_file", None)
+    return path is not None and not Path(path).exists()
 
 
 def _digest(x) -> str:

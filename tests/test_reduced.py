@@ -2,6 +2,8 @@
 contacts, models/reduced.py) against the full FE model it comes from."""
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
@@ -286,3 +288,27 @@ def test_a_damaged_entry_is_rebuilt_with_a_notice(cached, tmp_path, damage):
     assert np.allclose(again.w2, red.w2, rtol=1e-9, atol=0)
     reduced.load(bad, reduced._key(red.full, red.full.observation, _CUT, red.band_m,
                                    red.order))  # the file itself is sound again
+
+
+def test_a_reduction_read_from_a_folder_since_removed_is_found_again(systems, tmp_path):
+    """The process keeps the last structure (models.system).  One whose
+    reduction was read from a unit's resources folder (read_dirs) that is
+    gone since, the host having freed the unit, is made again from the cache:
+    fmus.build copies the kept reduction's file into the next one-lane unit
+    it builds, and found none (CI, 2026-12-21: a worker that had run a
+    one-lane structure unit in process, then built one)."""
+    from railquake.models import system
+    from railquake.models.system import StructureSystem
+
+    sys_ = systems["modal"]
+    cached_file = sys_.structure.cache_file
+    resources = tmp_path / "resources"
+    resources.mkdir()
+    shutil.copy(cached_file, resources / cached_file.name)
+    system._SHARED.clear()
+    first = StructureSystem(sys_.p, sys_.axles, read_dirs=(resources,)).structure
+    assert first.cache_file == resources / cached_file.name
+    shutil.rmtree(resources)
+    again = StructureSystem(sys_.p, sys_.axles).structure
+    assert again.cache_file == cached_file and again.cache_file.exists()
+    assert _same(first, again)
