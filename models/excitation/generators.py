@@ -48,6 +48,12 @@ def _zeroed(out: Values) -> Values:
     return out
 
 
+def _blank(out: Values | None, n_axles: int, lanes: int, delays) -> Values:
+    """A generator's Values to fill: ``out`` zeroed in place, else new
+    zeros of the shapes zeros gives."""
+    return _zeroed(out) if out is not None else zeros(n_axles, lanes, _n_supports(delays))
+
+
 def _put(d: dict, s: str, v, on=None, into: bool = False) -> None:
     """d[s] = v: at the lanes ``on`` only (None: all), into the array d[s]
     (``into``: a generator's ``out``) or as v itself."""
@@ -82,8 +88,7 @@ class Harmonic:
         """The Values at t; ``out``: Values (the shapes zeros gives) to write
         them into, returned."""
         into = out is not None
-        out = _zeroed(out) if into else zeros(len(x_axles), self.lanes,
-                                              _n_supports(self.delays))
+        out = _blank(out, len(x_axles), self.lanes, self.delays)
         for i, s, on in self._sources():
             # only the lanes that carry process i (a pseudo-excitation lane
             # carries one): the others are 0 (A = 0), as zeros gave them
@@ -143,8 +148,7 @@ class Sampled:
         """The Values at t; ``out``: Values (the shapes zeros gives) to write
         them into, returned."""
         into = out is not None
-        out = _zeroed(out) if into else zeros(len(x_axles), self.lanes,
-                                              _n_supports(self.delays))
+        out = _blank(out, len(x_axles), self.lanes, self.delays)
         for s, Z in self.Z.items():
             k = self.k[s]
             if s in TRACK:
