@@ -23,6 +23,10 @@ Rules between units:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import compress
+
+import numpy as np
 
 from railquake.models.excitation import LANE_KEYS, lane_table
 from railquake.models.ground import vehicle_takes_ground
@@ -183,16 +187,30 @@ def exchanged(names, lanes: int, excited: dict, idle) -> list:
     every value of an idle lane (``idle``: no excitation and no gravity: its
     state stays at rest).  A value left out stays at its start value, 0, in
     the unit that takes it (docs/performance.md, "The FMU boundary")."""
-    out = []
-    for n in names:
-        lane = nm.lane_of(n, lanes)
-        if lane is not None and idle[lane]:
-            continue
+    lane, source, sources = _lanes_and_sources(tuple(names), lanes)
+    idle = np.asarray(idle, dtype=bool)
+    per_lane = lane >= 0
+    keep = ~(per_lane & idle[lane])
+    if sources:  # [source, lane]: whether the lane excites the source
+        excites = np.array([np.asarray(excited[s], dtype=bool) for s in sources])
+        carries = per_lane & (source >= 0)
+        keep &= ~(carries & ~excites[source, lane])
+    return list(compress(names, keep.tolist()))
+
+
+@lru_cache(maxsize=16)
+def _lanes_and_sources(names: tuple, lanes: int) -> tuple:
+    """Per name its lane (-1: not per lane) and the index of its excitation
+    source in ``sources`` (-1: none), and the sources met: parsed once per
+    unit's names (a batch's links have some 10^5), not once per batch."""
+    sources: dict = {}
+    lane, source = np.empty(len(names), dtype=np.intp), np.empty(len(names), dtype=np.intp)
+    for i, n in enumerate(names):
+        k = nm.lane_of(n, lanes)
+        lane[i] = -1 if k is None else k
         src = nm.source_of(nm.base_name(n, lanes))
-        if src is not None and lane is not None and not excited[src][lane]:
-            continue
-        out.append(n)
-    return out
+        source[i] = -1 if src is None else sources.setdefault(src, len(sources))
+    return lane, source, list(sources)
 
 
 def handed_over(calculated, parameters) -> list:

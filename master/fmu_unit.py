@@ -3,13 +3,16 @@ fmi2GetReal / fmi2SetReal on preallocated arrays, names resolved once."""
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import itertools
 import json
 import os
 import shutil
+import tempfile
 import weakref
 import zipfile
 from dataclasses import dataclass
+from typing import NamedTuple
 from xml.etree.ElementTree import iterparse
 
 import numpy as np
@@ -22,6 +25,7 @@ from fmpy import calloc, free
 
 from railquake.fmus.base import CONFIG
 from railquake.fmus.native import COMPILED
+from railquake.models.cache_dir import CACHE
 
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
@@ -72,9 +76,9 @@ class Block:
                        for i in range(0, len(self.vr), chunk)]
 
 
-@dataclass(frozen=True, slots=True)
-class Variable:
-    """What the master needs of a ScalarVariable (fmpy's attribute names)."""
+class Variable(NamedTuple):
+    """What the master needs of a ScalarVariable (fmpy's attribute names); a
+    tuple, made from a cached row without per-field Python (read_variables)."""
 
     name: str
     valueReference: int
@@ -84,10 +88,65 @@ class Variable:
 
 
 _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+# the variable tables of the FMUs loaded (read_variables), by content
+VARIABLES_CACHE = CACHE / "variables"
+_TABLE_FORMAT = 1
 
 
 def read_variables(path) -> tuple:
-    """(guid, modelIdentifier, [Variable]) of an FMU's modelDescription.
+    """(guid, modelIdentifier, [Variable]) of an FMU's modelDescription,
+    parsed once per FMU content: the table is kept in VARIABLES_CACHE under
+    the file's SHA-256 (a structure unit of 449 lanes has 153 904 variables,
+    its 30 MB of XML take 5-8 s to parse in every process that loads it, the
+    table about 0.3 s to read).  A cache entry that cannot be read is parsed
+    anew; one that cannot be written is skipped."""
+    digest = _digest(path)
+    cached = _cached_variables(digest)
+    if cached is not None:
+        return cached
+    got = parse_variables(path)
+    _store_variables(digest, got)
+    return got
+
+
+def _digest(path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _cached_variables(digest: str) -> tuple | None:
+    try:
+        with open(VARIABLES_CACHE / f"{digest}.json") as f:
+            d = json.load(f)
+        if d["format"] != _TABLE_FORMAT:
+            return None
+        variables = list(map(Variable._make, d["variables"]))
+        if not all(type(v.valueReference) is int for v in variables):
+            return None
+        return d["guid"], d["ident"], variables
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _store_variables(digest: str, table: tuple) -> None:
+    guid, ident, variables = table
+    doc = {"format": _TABLE_FORMAT, "guid": guid, "ident": ident, "variables": variables}
+    try:
+        VARIABLES_CACHE.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=VARIABLES_CACHE, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(doc, f, separators=(",", ":"))
+            os.replace(tmp, VARIABLES_CACHE / f"{digest}.json")  # whole, or not at all
+        except BaseException:
+            os.unlink(tmp)
+            raise
+    except OSError:
+        pass  # a cache that cannot be written: the next process parses again
+
+
+def parse_variables(path) -> tuple:
+    """(guid, modelIdentifier, [Variable]) parsed from an FMU's modelDescription.
 
     A streaming parse: fmpy's read_model_description builds and validates a
     full object model, about 3.5 kB per variable (a structure unit with
@@ -121,9 +180,21 @@ class UnitFile:
         self.path = str(path)
         self.guid, self.ident, self.variables = read_variables(self.path)
         self.vars = {v.name: v for v in self.variables}
+        self._names: dict = {}
         self.dir = extract(self.path)
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.dir, True)
         self.buffers = carries_buffer_layer(self.dir)
+
+    def names(self, causality=None, kind=None) -> list:
+        """Names of the variables of a causality and type (None: any), in
+        the file's order; listed once per file (a batch's links ask for
+        them again)."""
+        key = (causality, kind)
+        if key not in self._names:
+            self._names[key] = [v.name for v in self.variables
+                                if (causality is None or v.causality == causality)
+                                and (kind is None or v.type == kind)]
+        return list(self._names[key])
 
     def close(self) -> None:
         self._cleanup()
@@ -186,9 +257,7 @@ class FmuUnit:
 
     # ---------------------------------------------------------------- names
     def names(self, causality=None, kind=None) -> list:
-        return [v.name for v in self.variables
-                if (causality is None or v.causality == causality)
-                and (kind is None or v.type == kind)]
+        return self.file.names(causality, kind)
 
     def block(self, names, val=None) -> Block:
         """The Block of ``names``; ``val``: its value buffer (float64, one

@@ -187,6 +187,28 @@ def test_a_block_crosses_in_slices(tmp_path_factory, monkeypatch):
         assert np.array_equal(veh.get(veh.block(inputs)), values)
 
 
+def test_exchanged_leaves_out_idle_lanes_and_sources_a_lane_does_not_excite():
+    """fmus.protocol.exchanged, by hand on two lanes: lane 1 idle, lane 0
+    excites the vertical profile and not the lateral ground; a value that is
+    not per lane or carries no source always crosses.  The same names asked
+    again (a second batch) give the same answer from the parsed names kept."""
+    from railquake.fmus import interface as nm
+    from railquake.fmus import protocol
+
+    names = [nm.lane(nm.irregularity(1, "vertical", 0), l, 2) for l in (0, 1)]
+    names += [nm.lane(nm.irregularity(1, "alignment", 1), l, 2) for l in (0, 1)]
+    names += [nm.lane("ground.acc_y", l, 2) for l in (0, 1)]
+    names += [nm.lane(nm.force(1, "Fz", 0), l, 2) for l in (0, 1)]
+    names += ["duration"]
+    excited = {"vertical": [True, True], "alignment": [False, True],
+               "seismic_y": [False, False], "seismic_z": [True, True]}
+    want = [names[0], names[6], "duration"]
+    for _ in range(2):
+        assert protocol.exchanged(names, 2, excited, [False, True]) == want
+    assert protocol.exchanged(names, 2, excited, [False, False]) == \
+        [names[0], names[1], names[3], names[6], names[7], "duration"]
+
+
 def test_a_value_is_left_out_only_where_the_input_starts_at_zero():
     """A value left out stays at the input's start value: an input that
     starts elsewhere (a user's FMU may declare so) is always set."""

@@ -2,6 +2,8 @@
 their defaults, FMU state, the vectorized lane interface, vehicle variants."""
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
@@ -52,6 +54,36 @@ def test_master_reads_the_variables_fmpy_reads(lane_fmus, kind):
     assert (guid, ident) == (md.guid, md.coSimulation.modelIdentifier)
     assert [(v.name, v.valueReference, v.type, v.causality, v.start) for v in got] == \
         [(v.name, v.valueReference, v.type, v.causality, v.start) for v in md.modelVariables]
+
+
+def test_the_variable_table_is_parsed_once_per_fmu_content(lane_fmus, tmp_path, monkeypatch):
+    """read_variables keeps the parsed table under the FMU's SHA-256: a
+    second read is the cached table, equal to the parse; a damaged or
+    foreign entry is parsed anew and replaced; another FMU has its own."""
+    from railquake.master import fmu_unit
+
+    monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", tmp_path)
+    path = lane_fmus["excitation"]
+    parsed = fmu_unit.parse_variables(path)
+    assert fmu_unit.read_variables(path) == parsed
+    (entry,) = tmp_path.glob("*.json")
+    assert entry.stem == hashlib.sha256(path.read_bytes()).hexdigest()
+    calls = []
+    monkeypatch.setattr(fmu_unit, "parse_variables", lambda p: calls.append(p) or parsed)
+    assert fmu_unit.read_variables(path) == parsed and not calls  # from the table
+    for damage in ('{"format": 1, "guid"', '{"format": 0}', '[1, 2]',
+                   '{"format": 1, "guid": "g", "ident": "i", "variables": [["a", "0", "Real", '
+                   '"input", null]]}'):
+        entry.write_text(damage)
+        assert fmu_unit.read_variables(path) == parsed and len(calls) == 1
+        calls.clear()
+        assert fmu_unit.read_variables(path) == parsed and not calls  # replaced whole
+    monkeypatch.undo()
+    fmu_unit_cache = tmp_path / "other"
+    monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", fmu_unit_cache)
+    fmu_unit.read_variables(lane_fmus["vehicle"])
+    fmu_unit.read_variables(path)
+    assert len(list(fmu_unit_cache.glob("*.json"))) == 2
 
 
 def test_interface_names_units_and_causality(small_fmus):
