@@ -60,6 +60,12 @@ class Var:
         self.start, self.description = start, description
 
 
+def _initial(causality, initial):
+    """A variable's initial attribute: outputs start known (exact) unless
+    said otherwise, as fmpy requires without InitialUnknowns."""
+    return I.exact if initial is None and causality == C.output else initial
+
+
 def _span(v) -> tuple:
     """(smallest, one past the largest) of the references v; (0, 0) if none."""
     return (int(v.min()), int(v.max()) + 1) if len(v) else (0, 0)
@@ -159,11 +165,10 @@ class VectorSlave(Fmi2Slave):
                              description)
 
     def _declare(self, kind, name, causality, variability, initial, unit, start, desc):
-        if initial is None and causality == C.output:
-            initial = I.exact  # outputs start known: fmpy requires it without InitialUnknowns
         lst = self._decl[kind]
         self._index[name] = (kind, len(lst))
-        lst.append(Var(name, kind, causality, variability, initial, unit, start, desc))
+        lst.append(Var(name, kind, causality, variability, _initial(causality, initial), unit,
+                       start, desc))
         return len(lst) - 1
 
     def set_unit(self, indices, unit) -> None:
@@ -173,11 +178,20 @@ class VectorSlave(Fmi2Slave):
         for i in np.ravel(indices).tolist():
             decl[i].unit = unit
 
-    def lane_block(self, names, **kw) -> np.ndarray:
-        """Declare a Real per (name, lane); returns indices (len(names), lanes)."""
-        idx = [[self.real(lane_name(n, l, self.lanes), **kw) for l in range(self.lanes)]
-               for n in names]
-        return np.array(idx, dtype=int).reshape(len(names), self.lanes)
+    def lane_block(self, names, causality, variability=V.continuous, initial=None, unit=None,
+                   start=0.0, description=None) -> np.ndarray:
+        """Declare a Real per (name, lane), lane fastest; returns indices
+        (len(names), lanes), a run.  (As ``real`` for each, in one pass: a
+        unit of 449 lanes declares some 10^5 of them when it is first
+        instantiated in a process.)"""
+        lst, lanes = self._decl["real"], self.lanes
+        lo = len(lst)
+        initial, start = _initial(causality, initial), float(start)
+        new = [Var(lane_name(n, l, lanes), "real", causality, variability, initial, unit, start,
+                   description) for n in names for l in range(lanes)]
+        self._index.update((v.name, ("real", i)) for i, v in enumerate(new, lo))
+        lst.extend(new)
+        return np.arange(lo, len(lst)).reshape(len(names), lanes)
 
     def parameters(self, kind: str, p0: dict, text: str, ground: bool = True) -> None:
         """Declare the unit's parameters of the protocol (fmus.protocol:
