@@ -109,6 +109,15 @@ def read_variables(path) -> tuple:
     return got
 
 
+def keep_variables(path) -> None:
+    """Parse and keep an FMU's variable table unless it is kept already: the
+    master before it starts its workers, which would otherwise each parse
+    it side by side after a build."""
+    digest = _digest(path)
+    if not (VARIABLES_CACHE / f"{digest}.json").is_file():
+        _store_variables(digest, parse_variables(path))
+
+
 def _digest(path) -> str:
     with open(path, "rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()

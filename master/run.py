@@ -31,6 +31,7 @@ from .batch import Batch, BatchJob
 from .dask_pool import DaskCluster
 from .executors import Executor, worker_count
 from .fmu_trial import try_user_fmu
+from .fmu_unit import keep_variables
 from .outpath import file_out
 from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
                       resume_source, run_key)
@@ -148,10 +149,12 @@ def _even_chunks(n: int, width: int, cap: int, with_mean: bool) -> list:
 # ------------------------------------------------------------------ driver
 def prepare_engine(engine: str, p: dict, log=None) -> None:
     """What the workers would otherwise each build side by side, once, before
-    they start: the FMUs (cosim) and the modal reduction in the cache."""
+    they start: the FMUs (cosim) with their variable tables, and the modal
+    reduction, in the cache."""
     if engine == "cosim":
         # the built-in vehicle unit not with a user's FMU (master.user_vehicle)
-        user_vehicle.unit_paths(p, user_vehicle.unit_lanes(p), None, log)
+        for path in user_vehicle.unit_paths(p, user_vehicle.unit_lanes(p), None, log).values():
+            keep_variables(path)
     if p["solver"]["structure"] == "modal":
         System(p, log)
 

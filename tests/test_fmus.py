@@ -59,7 +59,8 @@ def test_master_reads_the_variables_fmpy_reads(lane_fmus, kind):
 def test_the_variable_table_is_parsed_once_per_fmu_content(lane_fmus, tmp_path, monkeypatch):
     """read_variables keeps the parsed table under the FMU's SHA-256: a
     second read is the cached table, equal to the parse; a damaged or
-    foreign entry is parsed anew and replaced; another FMU has its own."""
+    foreign entry is parsed anew and replaced; keep_variables parses only
+    what is not kept; another FMU has its own entry."""
     from railquake.master import fmu_unit
 
     monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", tmp_path)
@@ -78,6 +79,11 @@ def test_the_variable_table_is_parsed_once_per_fmu_content(lane_fmus, tmp_path, 
         assert fmu_unit.read_variables(path) == parsed and len(calls) == 1
         calls.clear()
         assert fmu_unit.read_variables(path) == parsed and not calls  # replaced whole
+    entry.unlink()
+    fmu_unit.keep_variables(path)  # the master's, before its workers start
+    assert len(calls) == 1 and entry.is_file()
+    fmu_unit.keep_variables(path)
+    assert len(calls) == 1  # kept already: not parsed again
     monkeypatch.undo()
     fmu_unit_cache = tmp_path / "other"
     monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", fmu_unit_cache)
