@@ -12,6 +12,9 @@ B  the same batch of lanes through the FMUs and the monolithic engine, on
 quick       `railquake run scenarios/quick.toml` (PEM, FMUs) end to end.
 quick-one-worker  the same PEM in one process, through the FMUs and through
             the monolithic engine, one after the other, and their ratio.
+setup       the FMU path's set-up outside the steps (quick): each unit's
+            variable table parsed and read from the cache, and per batch the
+            units' instantiation, the links and the initialization.
 paper-pem   the paper case PEM with 200 frequencies through the FMUs, the
             paper's combined form and independent sources (long;
             ``--combine paper`` or ``--combine independent`` runs one).
@@ -221,6 +224,69 @@ def part_quick_one_worker():
                            engine=engine, workers=1)
         walls[engine] = r["wall_s"]
     report("quick PEM one worker, FMUs / monolithic", ratio=walls["cosim"] / walls["monolithic"])
+
+
+def part_setup(path="scenarios/quick.toml"):
+    """The FMU path's set-up outside the steps, in this process (wall): per
+    unit file its variable table parsed from the modelDescription against
+    read from the cache (master.fmu_unit.read_variables), then per batch
+    (the first two of the PEM plan) CosimRun's set-up and its parts: the
+    units' instantiation (the first in a process declares the variables),
+    the links, the initialization."""
+    p = params(path)
+    prepare_engine("cosim", p)
+    eng = cosim.CosimEngine(p)
+    for kind, f in eng.paths.items():
+        t0 = time.perf_counter()
+        n = len(fmu_unit.parse_variables(f)[2])
+        t1 = time.perf_counter()
+        fmu_unit.read_variables(f)
+        t2 = time.perf_counter()
+        eng.unit_file(kind)
+        report(f"setup {kind} variables", variables=n, parse_s=t1 - t0, cached_s=t2 - t1,
+               unit_file_s=time.perf_counter() - t2)
+    pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
+    L = eng.lanes
+    for b in range(2):
+        lanes = ex.LaneSet(0, pem[b * L:(b + 1) * L])
+        n = len(pem[b * L:(b + 1) * L])
+        table = {k: np.concatenate([v, np.zeros(L - n, dtype=v.dtype)])
+                 for k, v in lanes.table().items()}
+        with _timed_parts() as parts:
+            t0 = time.perf_counter()
+            run = cosim.CosimRun(eng, table, np.zeros(L))
+            total = time.perf_counter() - t0
+        run.close()
+        report(f"setup batch {b + 1}", lanes=L, total_s=total,
+               **{f"{k}_s": v for k, v in parts.items()})
+
+
+class _timed_parts:
+    """Wall seconds spent in the parts of CosimRun's set-up while open."""
+
+    PARTS = ((fmu_unit.FmuUnit, "__init__", "instantiate"), (cosim, "link", "links"),
+             (cosim.CosimRun, "_initialize", "initialize"))
+
+    def __enter__(self):
+        self.times, self.saved = {}, []
+        for owner, name, label in self.PARTS:
+            f = getattr(owner, name)
+            self.saved.append((owner, name, f))
+            setattr(owner, name, self._timed(f, label))
+        return self.times
+
+    def _timed(self, f, label):
+        def timed(*a, **kw):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **kw)
+            finally:
+                self.times[label] = self.times.get(label, 0.0) + time.perf_counter() - t0
+        return timed
+
+    def __exit__(self, *exc):
+        for owner, name, f in self.saved:
+            setattr(owner, name, f)
 
 
 def lanes_per_worker(p, workers: int = 2, most: int | None = None) -> int:
@@ -557,6 +623,7 @@ PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
          "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
          "marshal": part_marshal, "quick-one-worker": part_quick_one_worker,
+         "setup": part_setup,
          "user-vehicle": part_user_vehicle}
 
 
