@@ -96,10 +96,11 @@ _TABLE_FORMAT = 1
 def read_variables(path) -> tuple:
     """(guid, modelIdentifier, [Variable]) of an FMU's modelDescription,
     parsed once per FMU content: the table is kept in VARIABLES_CACHE under
-    the file's SHA-256 (a structure unit of 449 lanes has 153 904 variables,
-    its 30 MB of XML take 5-8 s to parse in every process that loads it, the
-    table about 0.3 s to read).  A cache entry that cannot be read is parsed
-    anew; one that cannot be written is skipped."""
+    the file's SHA-256 (a structure unit of 449 lanes has 153 904 variables:
+    its 30 MB of XML took 3.4 s to parse in every process that loaded it,
+    the kept table takes 0.9 s to read, idle; docs/performance.md).  A cache
+    entry that cannot be read is parsed anew; one that cannot be written is
+    skipped (a killed writer leaves at most a stray ``*.tmp``)."""
     digest = _digest(path)
     cached = _cached_variables(digest)
     if cached is not None:
