@@ -25,13 +25,20 @@ exceedance probabilities (the Gaussian sampling of the pseudo responses,
 Vanmarcke's and Poisson's first passage) against the share of MCM samples
 that exceed, z = (P - P_MCM) / sqrt(SE_P^2 + SE_MCM^2), for the criteria
 with 0.05 <= P_MCM <= 0.95.  ``--set safety.KEY=VALUE`` moves a limit into
-that range.
+that range.  ``--file F`` checks a results file without running anything,
+``--mcm-file G`` taking the MCM shares from a second file of the same
+scenario (PEM and MCM run apart); ``--recompute`` draws the
+Gaussian-sampling estimate anew from the file's pseudo responses with this
+commit's models.safety (a results-version 0.3.0 file has them at its stored
+instants only, and its MCM extremes of the derived derailment channels
+too).
 
 Usage:
   python bench/pem_mcm_study.py [--scenario scenarios/quick.toml]
       [--engine monolithic --engine cosim] [--samples 1000] [--workers 2]
       [--set SECTION.KEY=VALUE ...] [--out-dir bench/out] [--safety] [--reuse]
   python bench/pem_mcm_study.py --timing --scenario scenarios/paper/pem_mcm.toml
+  python bench/pem_mcm_study.py --safety --file PEM.h5 [--mcm-file MCM.h5] [--recompute]
 Prints markdown tables; exit 1 if a check fails.
 """
 from __future__ import annotations
@@ -50,9 +57,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import railquake.master  # noqa: E402,F401  (BLAS threads)
 from railquake.master.run import execute  # noqa: E402
 from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
-from railquake.models import validity  # noqa: E402
+from railquake.models import safety, validity  # noqa: E402
 from railquake.models.excitation import mcm  # noqa: E402
 from railquake.models.outline import outline  # noqa: E402
+from railquake.models.parameters import resolve  # noqa: E402
 from _cli import reusable  # noqa: E402  (bench/ is on sys.path)
 
 Z_MAX, Z_MEDIAN, Z_SAFETY = 4.0, 1.5, 3.0
@@ -114,18 +122,19 @@ def variance_table(path: Path) -> tuple:
     return rows
 
 
-def safety_table(path: Path) -> list:
-    """[(criterion, P_MCM, SE_MCM, P_gauss, SE_gauss, P_first_passage, model)]."""
+def safety_table(path: Path, mcm_file: str | None = None) -> list:
+    """[(criterion, P_MCM, SE_MCM, P_gauss, SE_gauss, P_first_passage, model)];
+    the MCM shares from ``mcm_file`` if given."""
     out = []
-    with h5py.File(path, "r") as f:
+    with h5py.File(path, "r") as f, h5py.File(mcm_file or path, "r") as fm:
         if "safety" not in f:
             return out
         for name, g in f["safety"].items():
-            a = g.attrs
-            if "p_exceed_mcm" not in a:
+            a, am = g.attrs, fm["safety"][name].attrs
+            if "p_exceed_mcm" not in am:
                 continue
-            n = int(a["n_samples"])
-            pm = float(a["p_exceed_mcm"])
+            n = int(am["n_samples"])
+            pm = float(am["p_exceed_mcm"])
             out.append((name, float(a["limit"]), pm, np.sqrt(max(pm * (1 - pm), 0.25 / n) / n),
                         float(a.get("p_exceed_gauss", np.nan)),
                         float(a.get("p_exceed_gauss_se", np.nan)),
@@ -133,6 +142,41 @@ def safety_table(path: Path) -> list:
                          if k in ("p_exceed_vanmarcke", "p_exceed_poisson")}
                         or {str(a["first_passage"]): float(a["p_exceed"])}))
     return out
+
+
+def recompute_gauss(path: Path) -> dict:
+    """criterion -> (P, SE) of models.safety.p_exceed_gauss from the file's
+    pseudo responses, the bins spread over the window (sub_bins)."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        raw = f["raw"]
+        names = [str(n) for n in raw.attrs["channels"]]
+        basis_names = [str(n) for n in raw.attrs["basis_channels"]]
+        fine = "basis_time" in raw  # 0.4.0: kept at their own instants
+        t = raw["basis_time"][:] if fine else f["time"][:]
+        a = f["safety"].attrs
+        m = (t >= a["window_start"] - 1e-9) & (t <= a["window_end"] + 1e-9)
+        dw = raw["pem_rows"]["dw"]
+        for name, g in f["safety"].items():
+            chans = [str(c) for c in g.attrs["channels"]]
+            crit = next(c for c in safety.criteria(names, _params(f), _axles(f))
+                        if c.name == name)
+            basis = {}
+            for ch in chans:
+                mean = raw["basis_mean"][basis_names.index(ch)] if fine else \
+                    raw["mean"][names.index(ch)]
+                basis[ch] = (mean[m], raw["pem_basis"][basis_names.index(ch)][:, m])
+            out[name] = safety.p_exceed_gauss(basis, crit, time=t[m], dw=dw)
+    return out
+
+
+def _params(f) -> dict:
+    return resolve(tomllib.loads(str(f.attrs["scenario"])))
+
+
+def _axles(f) -> dict:
+    p = _params(f)
+    return {car: p[car]["axle_load"] for car in ("motor", "trailer")}
 
 
 def timing(path: str, sets: list, lanes: int, steps: int, repeat: int) -> None:
@@ -182,10 +226,17 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3, help="(--timing) alternations")
     ap.add_argument("--reuse", action="store_true", help="keep a complete file of a "
                     "previous run of the same command")
+    ap.add_argument("--recompute", action="store_true", help="(--safety) the Gaussian "
+                    "sampling drawn anew with this commit's models.safety")
+    ap.add_argument("--file", help="(--safety) check this results file, run nothing")
+    ap.add_argument("--mcm-file", help="(--file) the MCM shares from this file of the same "
+                    "scenario (a PEM run and an MCM run made apart)")
     args = ap.parse_args()
     if args.timing:
         timing(args.scenario, args.set, args.lanes, args.steps, args.repeat)
         return 0
+    if args.file:
+        return 0 if safety_report(Path(args.file), args.recompute, args.mcm_file) else 1
     engines = args.engine or ["monolithic", "cosim"]
     sc = scenario(args.scenario, args.samples, args.set)
     out_dir = Path(args.out_dir)
@@ -215,12 +266,17 @@ def main() -> int:
               f"median |z| = {np.median(np.abs(z)):.2f}: "
               f"{'PASS' if good else 'FAIL'} (max <= {Z_MAX}, median <= {Z_MEDIAN})\n")
         if args.safety:
-            ok &= safety_report(path)
+            ok &= safety_report(path, args.recompute)
     return 0 if ok else 1
 
 
-def safety_report(path: Path) -> bool:
-    rows = safety_table(path)
+def safety_report(path: Path, recompute: bool = False, mcm_file: str | None = None) -> bool:
+    rows = safety_table(path, mcm_file)
+    if recompute:
+        t0 = time.perf_counter()
+        new = recompute_gauss(path)
+        print(f"(Gaussian sampling drawn anew: {time.perf_counter() - t0:.0f} s)\n")
+        rows = [r[:4] + new[r[0]] + r[6:] for r in rows]
     print("| criterion | limit | MCM | Gaussian sampling (z) | first passage (z) |")
     print("|---|---|---|---|---|")
     good = True

@@ -17,6 +17,7 @@ import numpy as np
 from railquake.models import excitation as ex
 from railquake.models import random_vibration as rv
 from railquake.models.monolithic import Monolithic
+from railquake.models.recorder import Keep
 from railquake.models.system import System
 
 from .cosim import CosimEngine
@@ -48,6 +49,8 @@ class BatchJob:
     n_t: int | None = None  # output instants the results file expects
     derived: np.ndarray | None = None  # (n_d, n_channels) derived channels (models.safety)
     basis: tuple = ()  # channels whose pseudo responses are kept (models.safety)
+    basis_every: int = 1  # solver steps per kept instant of those (safety.output_every)
+    n_basis_t: int | None = None  # their kept instants the results file expects
 
     @property
     def engine_key(self) -> tuple:
@@ -76,37 +79,42 @@ def run_batch(engine, job: BatchJob, progress=None) -> dict:
     """Run one batch on an engine and reduce it to what the file stores;
     extremes from job.t_from (the analysis window) on; job.n_t: the number
     of output instants the plan expects; job.derived: linear combinations
-    appended as channels (their extremes over the output instants: pseudo
-    responses are combined before they are squared); job.basis: channels
-    whose pseudo responses are kept (safety probabilities)."""
+    appended as channels (pseudo responses are combined before they are
+    squared; their extremes over every step, as the channels'); job.basis:
+    channels whose pseudo responses are kept every job.basis_every steps
+    (safety probabilities)."""
     batch, t_from = job.batch, job.t_from
     lanes, gravity = lanes_of(batch)
     # extremes over every step only where they are stored: the mean-value
     # run and the Monte Carlo samples (pseudo responses need none)
     extremes = batch.mean or batch.samples[1] > batch.samples[0]
+    # the criteria's channels every basis_every steps, where there are pseudo responses
+    fine = len(job.basis) > 0 and bool(batch.pem)
+    keep = Keep(job.derived, fine_rows=tuple(job.basis) if fine else (),
+                fine_every=job.basis_every if fine else 0)
     r = engine.run_lanes(lanes, gravity, out_every=job.out_every, extremes=extremes,
-                         t_from=t_from, progress=progress)
-    if job.n_t is not None and r.values.shape[1] != job.n_t:
-        raise RuntimeError(f"the engine returned {r.values.shape[1]} output instants, the "
-                           f"results file has {job.n_t} (duration, solver.dt, cosim.step and "
-                           "run.output_every disagree)")
-    if job.derived is not None and len(job.derived):
-        dv = np.tensordot(job.derived, r.values, axes=1)  # (n_d, n_t, lanes)
-        inside = dv[:, r.time >= t_from - 1e-9, :]
-        r.values = np.concatenate([r.values, dv])
-        r.max = np.concatenate([r.max, inside.max(axis=1)])
-        r.min = np.concatenate([r.min, inside.min(axis=1)])
+                         t_from=t_from, progress=progress, keep=keep)
+    for got, want, what in ((r.values.shape[1], job.n_t, "run.output_every"),
+                            (r.fine.shape[1] if fine else None, job.n_basis_t,
+                             "safety.output_every")):
+        if want is not None and got is not None and got != want:
+            raise RuntimeError(f"the engine returned {got} instants, the results file has "
+                               f"{want} (duration, solver.dt, cosim.step and {what} "
+                               "disagree)")
     out, col = {"wall": r.wall, "lanes": len(gravity)}, 0
+    kept = r.fine if fine else None  # (n_basis, n_fine, lanes)
     if batch.mean:
         out.update(mean=r.values[:, :, 0], mean_max=r.max[:, 0], mean_min=r.min[:, 0])
+        if kept is not None:
+            out["basis_mean"] = kept[:, :, 0]
         col = 1
     if batch.pem:
         v = r.values[:, :, col:col + len(batch.pem)]
         out["pem"] = np.transpose(rv.variance_contributions(v[:, :, 0::2], v[:, :, 1::2]),
                                   (0, 2, 1))
         out["pairs"] = batch.pairs
-        if len(job.basis):  # the pseudo responses themselves (re, im of each pair)
-            out["basis"] = np.transpose(v[list(job.basis)], (0, 2, 1)).astype("f4")
+        if kept is not None:  # the pseudo responses themselves (re, im of each pair)
+            out["basis"] = np.transpose(kept[:, :, col:col + len(batch.pem)], (0, 2, 1))
         col += len(batch.pem)
     if batch.samples[1] > batch.samples[0]:
         out["mcm"] = np.transpose(r.values[:, :, col:], (0, 2, 1)).astype("f4")

@@ -24,13 +24,15 @@ stay zero (fmus.protocol.exchanged).
 from __future__ import annotations
 
 import time as _time
+from dataclasses import replace
+
 import numpy as np
 
 from railquake.fmus import interface as nm
 from railquake.fmus import protocol
 from railquake.models.excitation import enabled_sources, excited_sources
 from railquake.models.ground import vehicle_takes_ground
-from railquake.models.recorder import Recorder
+from railquake.models.recorder import Keep, Recorder
 
 from . import user_vehicle
 from .fmu_unit import FmuUnit, UnitError, UnitFile
@@ -119,24 +121,24 @@ class CosimEngine:
         return self._files[kind]
 
     def run_lanes(self, lanes, gravity, out_every: int = 1, progress=None,
-                  extremes: bool = True, t_from: float = 0.0):
+                  extremes: bool = True, t_from: float = 0.0, keep: Keep | None = None):
         """The engine interface (as models.monolithic.Monolithic.run_lanes):
         the lanes become the excitation unit's integer lane table here, at
         the FMU boundary."""
         n = len(gravity)
         if self.user_vehicle and self.lanes == 1 and n > 1:  # one-lane units: lane by lane
             return self._lane_by_lane(lanes.table(), gravity, out_every, progress, extremes,
-                                      t_from)
+                                      t_from, keep)
         if n > self.lanes:
             raise ValueError(f"{n} lanes in a batch; the FMUs were built for {self.lanes}")
         table = {k: np.concatenate([v, np.zeros(self.lanes - n, dtype=v.dtype)])
                  for k, v in lanes.table().items()}  # padded with idle lanes
         grav = np.concatenate([np.asarray(gravity, float), np.zeros(self.lanes - n)])
         with CosimRun(self, table, grav) as run:
-            return run.loop(n, out_every, progress, extremes, t_from)
+            return run.loop(n, out_every, progress, extremes, t_from, keep)
 
     def _lane_by_lane(self, table: dict, gravity, out_every: int, progress, extremes: bool,
-                      t_from: float):
+                      t_from: float, keep: Keep | None = None):
         """Every lane of a batch as its own one-lane co-simulation, the results
         stacked (a user's one-lane vehicle FMU that can be instantiated only
         once per process: master.user_vehicle)."""
@@ -144,9 +146,11 @@ class CosimEngine:
         for lane in range(len(gravity)):
             one = {k: np.asarray(v)[lane:lane + 1] for k, v in table.items()}
             with CosimRun(self, one, np.asarray(gravity, float)[lane:lane + 1]) as run:
-                parts.append(run.loop(1, out_every, progress, extremes, t_from))
+                parts.append(run.loop(1, out_every, progress, extremes, t_from, keep))
         res = parts[0]
         res.values = np.concatenate([r.values for r in parts], axis=2)
+        if res.fine is not None:
+            res.fine = np.concatenate([r.fine for r in parts], axis=2)
         res.max = np.concatenate([r.max for r in parts], axis=1)
         res.min = np.concatenate([r.min for r in parts], axis=1)
         res.wall = sum(r.wall for r in parts)
@@ -249,17 +253,20 @@ class CosimRun:
             out[rows] = unit.get(block).reshape(len(rows), self.lanes)
         return out
 
-    def loop(self, n_real, out_every, progress, extremes=True, t_from=0.0):
+    def loop(self, n_real, out_every, progress, extremes=True, t_from=0.0, keep=None):
         p, u = self.p, self.u
         dt, H = p["solver"]["dt"], p["cosim"]["step"]
         m = int(round(H / dt))
-        if out_every % m:
-            raise ValueError(f"run.output_every ({out_every}) must be a multiple of "
-                             f"cosim.step / solver.dt ({m})")
+        for key, every in (("run.output_every", out_every),
+                           ("safety.output_every", 0 if keep is None else keep.fine_every)):
+            if every % m:
+                raise ValueError(f"{key} ({every}) must be a multiple of "
+                                 f"cosim.step / solver.dt ({m})")
         duration = float(u["structure"].get_real(["duration"])[0])
         n_comm = int(round(duration / H))
         rec = Recorder(out_every // m, extremes, t_from, self.channels,
-                       f"reduce cosim.step (now {H} s) or solver.dt")
+                       f"reduce cosim.step (now {H} s) or solver.dt",
+                       keep and replace(keep, fine_every=keep.fine_every // m))
         rec.add(0, 0.0, self._read_channels())
         for k in range(n_comm):
             t = k * H
@@ -270,6 +277,8 @@ class CosimRun:
         res = rec.result(self.channels, _time.perf_counter() - self.t0, n_comm * m)
         res.values = res.values[:, :, :n_real]
         res.max, res.min = res.max[:, :n_real], res.min[:, :n_real]
+        if res.fine is not None:
+            res.fine = res.fine[:, :, :n_real]
         return res
 
     def step(self, t: float, H: float, record=None) -> None:

@@ -469,8 +469,9 @@ def _safety_section(f) -> list:
     return ["## Running safety",
             "Probability that each limit is exceeded at least once in the analysis window. "
             "**Estimate**: sample paths of the Gaussian response drawn from the PEM pseudo "
-            "responses (no crossing model, at the output instants; right for the linear "
-            "model's Gaussian response up to the sampling error given). **First passage**: "
+            "responses (no crossing model; at every step by default, each bin a band; right "
+            "for the linear model's Gaussian response up to the sampling error given). "
+            "**First passage**: "
             "Vanmarcke's and Poisson's formulas from the SD and up-crossing rate "
             "(models/safety.py), approximations, each labelled against the estimate "
             "(agrees within 2 sampling errors, conservative above, not conservative "

@@ -26,10 +26,12 @@ from railquake.models import analysis, safety, validity
 from .errors import InputError
 from .outpath import file_out
 
-VERSION = "0.3.0"  # 0.2: analysis window, safety, validity; 0.3: MCM samples from the
-# PSDs on their own harmonics (mcm.sampler), the safety estimates by kind
+VERSION = "0.4.0"  # 0.2: analysis window, safety, validity; 0.3: MCM samples from the
+# PSDs on their own harmonics (mcm.sampler), the safety estimates by kind; 0.4: the
+# safety channels' pseudo responses at every step (safety.output_every)
 VERSIONS = {"0.1.0": "before the analysis window",
-            "0.2.0": "MCM samples on the PEM's bins"}  # what an older file lacks
+            "0.2.0": "MCM samples on the PEM's bins",
+            "0.3.0": "the safety estimate at the stored instants only"}  # what it lacks
 
 
 def run_key(scenario_text: str, method: str, engine: str) -> str:
@@ -229,10 +231,14 @@ class ResultsFile:
         if plan.n_pairs:
             raw.create_dataset("pem_contrib", (n_ch, plan.n_pairs, n_t), "f8",
                                chunks=(1, min(plan.n_pairs, 64), n_t))
-        if plan.basis:
+        if plan.basis:  # at their own instants (safety.output_every, from the window on)
             raw.attrs["basis_channels"] = [plan.names[c] for c in plan.basis]
-            raw.create_dataset("pem_basis", (len(plan.basis), 2 * plan.n_pairs, n_t), "f4",
-                               chunks=(1, min(2 * plan.n_pairs, 128), n_t))
+            n_f = len(plan.basis_time)
+            bt = raw.create_dataset("basis_time", data=plan.basis_time)
+            bt.attrs.update(units="s", solver_steps=plan.basis_every)
+            raw.create_dataset("pem_basis", (len(plan.basis), 2 * plan.n_pairs, n_f), "f4",
+                               chunks=(1, min(2 * plan.n_pairs, 128), n_f))
+            raw.create_dataset("basis_mean", (len(plan.basis), n_f), "f8")
         if plan.n_samples:
             raw.create_dataset("mcm_series", (n_ch, plan.n_samples, n_t), "f4",
                                chunks=(1, min(plan.n_samples, 64), n_t))
@@ -267,6 +273,8 @@ class ResultsFile:
             raw["mean"][:] = out["mean"]
             raw["mean_max"][:] = out["mean_max"]
             raw["mean_min"][:] = out["mean_min"]
+        if "basis_mean" in out:
+            raw["basis_mean"][:] = out["basis_mean"]
         if "pem" in out:
             a, b = out["pairs"]
             raw["pem_contrib"][:, a:b, :] = out["pem"]
@@ -315,19 +323,20 @@ class ResultsFile:
             return
         model = plan.params["safety"]["first_passage"]
         m = plan.window.mask(plan.time)
-        w_all = np.zeros(plan.n_pairs)
-        for rows, w, _ in plan.pem_bins.values():
-            w_all[rows] = w
+        w_all, dw_all = np.zeros(plan.n_pairs), np.zeros(plan.n_pairs)
+        for rows, w, dw in plan.pem_bins.values():
+            w_all[rows], dw_all[rows] = w, dw
         root = f.require_group("safety")
         root.attrs.update(first_passage=model, window_start=plan.window.start,
                           window_end=plan.window.end)
-        # the stored instants the Gaussian sampling sees (models.validity.output_step)
+        # the kept instants the Gaussian sampling sees (models.validity.output_step)
         pr = plan.params
         every_min = (int(round(pr["cosim"]["step"] / pr["solver"]["dt"]))
                      if f.attrs["engine"] == "cosim" else 1)
-        root.attrs.update(solver_dt=pr["solver"]["dt"], output_every=pr["run"]["output_every"],
+        root.attrs.update(solver_dt=pr["solver"]["dt"], output_every=plan.basis_every,
                           output_every_min=every_min)
-        step = pr["run"]["output_every"] * pr["solver"]["dt"]
+        step = plan.basis_every * pr["solver"]["dt"]
+        mb = plan.window.mask(plan.basis_time) if plan.basis else None
         for crit in plan.criteria:
             g = root.require_group(crit.name)
             chans = [b.channel for b in crit.barriers]
@@ -340,10 +349,11 @@ class ResultsFile:
                 g.attrs["p_exceed"] = safety.p_exceed(plan.time[m], data, crit, model)
                 for fp in safety.FIRST_PASSAGE:  # both approximations, labelled in the report
                     g.attrs[f"p_exceed_{fp}"] = safety.p_exceed(plan.time[m], data, crit, fp)
-                basis = {ch: (f["raw/mean"][c][m],
-                              f["raw/pem_basis"][plan.basis.index(c)][:, m].astype("f8"))
+                basis = {ch: (f["raw/basis_mean"][plan.basis.index(c)][mb],
+                              f["raw/pem_basis"][plan.basis.index(c)][:, mb])
                          for ch, c in zip(chans, idx)}
-                pg, se = safety.p_exceed_gauss(basis, crit)
+                pg, se = safety.p_exceed_gauss(basis, crit, time=plan.basis_time[mb],
+                                               dw=dw_all)
                 g.attrs.update(p_exceed_gauss=pg, p_exceed_gauss_se=se)
                 nu0 = max(safety.mean_frequency(w, c) for _, w, c in data.values())
                 g.attrs.update(nu0_hz=nu0, peak_loss=safety.sampled_peak_loss(nu0, step))

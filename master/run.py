@@ -57,6 +57,8 @@ class Plan:
     criteria: list  # models.safety.Criterion
     basis: list  # channel indices whose pseudo responses are kept (models.safety)
     frames: tuple = ()  # per channel: "absolute" / "relative" (models.channels)
+    basis_every: int = 1  # solver steps per kept instant of the basis (safety.output_every)
+    basis_time: np.ndarray | None = None  # those instants, from the window's start (s)
 
     @property
     def lanes(self) -> int:
@@ -65,16 +67,29 @@ class Plan:
     def jobs(self, todo: list, engine: str) -> list[BatchJob]:
         """The batches ``todo`` (indices) as jobs for an executor."""
         every = self.params["run"]["output_every"]
+        n_basis_t = None if self.basis_time is None else len(self.basis_time)
         return [BatchJob(i, self.batches[i], engine, self.params, every, self.window.start,
-                         len(self.time), self.derived, tuple(self.basis)) for i in todo]
+                         len(self.time), self.derived, tuple(self.basis), self.basis_every,
+                         n_basis_t) for i in todo]
 
 
-def output_times(p: dict, duration: float, engine: str) -> np.ndarray:
-    """The instants an engine hands back: every ``output_every``-th solver
-    step of round(duration / dt) steps (monolithic), of round(duration /
-    cosim.step) communication steps of cosim.step / dt solver steps each
-    (co-simulation)."""
-    dt, every = p["solver"]["dt"], p["run"]["output_every"]
+def basis_every(p: dict, engine: str) -> int:
+    """Solver steps between the kept instants of the safety criteria's pseudo
+    responses: safety.output_every, or where it is 0 as often as MCM's
+    extremes (every solver step, or every communication step)."""
+    every = p["safety"]["output_every"]
+    if every:
+        return every
+    return int(round(p["cosim"]["step"] / p["solver"]["dt"])) if engine == "cosim" else 1
+
+
+def output_times(p: dict, duration: float, engine: str, every: int | None = None) -> np.ndarray:
+    """The instants an engine hands back: every ``every``-th (default
+    run.output_every) solver step of round(duration / dt) steps (monolithic),
+    of round(duration / cosim.step) communication steps of cosim.step / dt
+    solver steps each (co-simulation)."""
+    dt = p["solver"]["dt"]
+    every = p["run"]["output_every"] if every is None else every
     if engine == "cosim":
         m = int(round(p["cosim"]["step"] / dt))
         n_steps = int(round(duration / p["cosim"]["step"])) * m
@@ -124,8 +139,14 @@ def make_plan(p: dict, method: str, run: Outline, engine: str = "monolithic") ->
     crits = safety.criteria(names, p, axle)
     basis = sorted({names.index(b.channel) for c in crits for b in c.barriers}) \
         if n_pairs else []
+    b_every = basis_every(p, engine)
+    b_time = None
+    if basis:  # the recorders keep them from the window's start on (models.recorder)
+        b_time = output_times(p, run.duration, engine, b_every)
+        b_time = b_time[b_time >= window.start - 1e-9]
     return Plan(batches, names, units, t_out, freq, pem_bins, n_pairs, n_samples,
-                run.duration, p["pem"]["kappa"], window, p, derived, crits, basis, frames)
+                run.duration, p["pem"]["kappa"], window, p, derived, crits, basis, frames,
+                b_every, b_time)
 
 
 def _even_chunks(n: int, width: int, cap: int, with_mean: bool) -> list:

@@ -145,7 +145,7 @@ def safety_rows(f) -> list:
 
 def safety_notes(f) -> list:
     """The note on the output step (models.validity.output_step) when the
-    crests of a criterion's channels may fall between the stored instants
+    crests of a criterion's channels may fall between the kept instants
     the Gaussian sampling sees; none for a file written before nu0 was kept."""
     if "safety" not in f or "output_every" not in f["safety"].attrs:
         return []

@@ -8,7 +8,7 @@ import numpy as np
 
 from .coupled_solver import CoupledSolver
 from .excitation import LaneSet
-from .recorder import Recorder, RunResult
+from .recorder import Keep, Recorder, RunResult
 
 
 class Monolithic(CoupledSolver):
@@ -18,16 +18,19 @@ class Monolithic(CoupledSolver):
         super().__init__(system, system.train.port, system.train.car_types, dt)
 
     def run_lanes(self, lanes: LaneSet, gravity, out_every: int = 1, progress=None,
-                  extremes: bool = True, t_from: float = 0.0) -> RunResult:
+                  extremes: bool = True, t_from: float = 0.0,
+                  keep: Keep | None = None) -> RunResult:
         """The engine interface: ``lanes`` a models.excitation.LaneSet,
         ``gravity`` (lanes,) 0/1; ``extremes``: track max/min over every step
-        (else over the kept ones) from ``t_from`` (s) on."""
+        (else over the kept ones) from ``t_from`` (s) on; ``keep``: derived
+        channels and a fine record as well (models.recorder.Keep)."""
         exc = lanes.excitation(self.sys.p, self.speed)
         return self.run(exc, gravity, out_every, progress=progress, extremes=extremes,
-                        t_from=t_from)
+                        t_from=t_from, keep=keep)
 
     def run(self, excitation, gravity, out_every: int = 1, t_end: float | None = None,
-            progress=None, extremes: bool = True, t_from: float = 0.0) -> RunResult:
+            progress=None, extremes: bool = True, t_from: float = 0.0,
+            keep: Keep | None = None) -> RunResult:
         """Integrate a batch: ``excitation`` (callable, see models.excitation)
         and ``gravity`` (lanes,) 0/1.  Lanes with gravity start from the
         static state; the others (pseudo-excitations) from rest."""
@@ -37,7 +40,7 @@ class Monolithic(CoupledSolver):
         n_steps = int(round(T / self.scheme.dt))
         st = self.begin(excitation, gravity)
         rec = Recorder(out_every, extremes, t_from, self.channels,
-                       "reduce solver.dt or use solver.integrator = \"newmark\"")
+                       "reduce solver.dt or use solver.integrator = \"newmark\"", keep)
         rec.add(0, 0.0, self.outputs(0.0, st.X, st.V, st.A, st.ops, st.values, gravity))
         for n in range(n_steps):
             st = self.advance(st, excitation, gravity)

@@ -378,6 +378,13 @@ DEFAULTS: dict[str, dict[str, Param]] = {
         "first_passage": P("vanmarcke", "-", "first-passage model of the exceedance "
                            "probability: Vanmarcke (1975) or Poisson up-crossings",
                            "A23", choices=("vanmarcke", "poisson")),
+        "output_every": P(0, "-", "keep the pseudo responses of the criteria's channels "
+                          "every n-th solver step for the Gaussian-sampling estimate (a "
+                          "crest between kept instants is missed); 0: as often as MCM's "
+                          "extremes, every solver step (monolithic) or communication step "
+                          "(co-simulation).  About 4 bytes per lane, channel and kept "
+                          "instant of the window in the results file", "docs/results.md",
+                          lo=0),
     },
     "cosim": {
         "step": P(1.0e-3, "s", "communication step", "coupling study", lo=1e-6, hi=0.05),
@@ -516,6 +523,10 @@ def _cross_checks(p: dict) -> None:
     if p["run"]["output_every"] % int(round(ratio)):
         raise ParameterError(f"run.output_every = {p['run']['output_every']} must be a "
                              f"multiple of cosim.step / solver.dt = {int(round(ratio))}")
+    if p["safety"]["output_every"] % int(round(ratio)):
+        raise ParameterError(f"safety.output_every = {p['safety']['output_every']} must be "
+                             f"0 or a multiple of cosim.step / solver.dt = "
+                             f"{int(round(ratio))}")
 
 
 def defaults() -> dict[str, dict[str, Any]]:

@@ -20,11 +20,30 @@ class RunResult:
     min: np.ndarray
     wall: float
     steps: int
+    fine_time: np.ndarray | None = None  # (n_fine,) instants of the fine record, s
+    fine: np.ndarray | None = None  # (n_rows, n_fine, lanes) f4: the fine record
 
 
 # A response beyond these is a run that blew up, not a train on a bridge
 # (100 times the largest credible value: 1000 g, 10 m, 100 MN).
 RUNAWAY = {"m/s^2": 1e4, "rad/s^2": 1e4, "m": 10.0, "rad": 10.0, "N": 1e8, "-": 1e3}
+
+
+@dataclass(frozen=True)
+class Keep:
+    """What a run keeps beyond its channels' outputs and extremes: channels
+    derived as linear combinations of them (appended after them, with
+    extremes over the same outputs: a combination's extreme is not one of
+    its parts'), and a fine record of some channels (derived ones counted
+    after the engine's) every ``fine_every``-th output from the window's
+    start on, in single precision: the pseudo responses of the running-safety
+    criteria, whose crests the Gaussian sampling must see as often as MCM's
+    extremes do (models.safety)."""
+
+    derived: np.ndarray | None = None  # (n_derived, n_channels)
+    derived_names: tuple = ()
+    fine_rows: tuple = ()
+    fine_every: int = 0  # in solver steps at the engine interface, outputs in a Recorder
 
 
 class Divergence(FloatingPointError):
@@ -38,14 +57,21 @@ class Recorder:
     are those of the kept instants: pseudo-excitation lanes have no use for
     extremes, and the engines skip the outputs in between).  The extremes
     are over the outputs the engine hands over: every solver step of the
-    monolithic engine, every communication step of the co-simulation."""
+    monolithic engine, every communication step of the co-simulation.
+    ``keep`` (Keep, its fine_every in outputs): derived channels and a fine
+    record as well."""
 
     def __init__(self, out_every: int, extremes: bool = True, t_from: float = 0.0,
-                 channels=None, hint: str = "reduce solver.dt"):
+                 channels=None, hint: str = "reduce solver.dt", keep: Keep | None = None):
         self.every = out_every
         self.extremes = extremes
         self.t_from = t_from - 1e-9
         self.times, self.outs = [], []
+        keep = keep or Keep()
+        self.derived = None if keep.derived is None or not len(keep.derived) else keep.derived
+        self.derived_names = list(keep.derived_names)
+        self.fine_rows, self.fine_every = np.asarray(keep.fine_rows, int), keep.fine_every
+        self.fine_times, self.fine_outs = [], []
         self.max = self.min = None
         self.channels, self.hint = channels, hint
         self.limit = None if channels is None else \
@@ -53,12 +79,15 @@ class Recorder:
 
     def wants(self, n: int) -> bool:
         """Whether the output after step n is needed."""
-        return self.extremes or n % self.every == 0
+        return self.extremes or n % self.every == 0 or \
+            (self.fine_every > 0 and n % self.fine_every == 0)
 
     def add(self, n: int, t: float, y: np.ndarray) -> None:
         if not self.wants(n):
             return
         self.check(t, y)
+        if self.derived is not None:
+            y = np.concatenate([y, self.derived @ y])
         if t < self.t_from:
             pass
         elif self.max is None:
@@ -69,6 +98,9 @@ class Recorder:
         if n % self.every == 0:
             self.times.append(t)
             self.outs.append(y)
+        if self.fine_every and n % self.fine_every == 0 and t >= self.t_from:
+            self.fine_times.append(t)
+            self.fine_outs.append(y[self.fine_rows].astype(np.float32))
 
     def check(self, t: float, y: np.ndarray) -> None:
         """Stop a run whose outputs are non-finite or beyond RUNAWAY."""
@@ -84,6 +116,11 @@ class Recorder:
                          f"t = {t:.4f} s (lane {lane}); {self.hint}")
 
     def result(self, channels, wall: float, steps: int) -> RunResult:
-        return RunResult(np.array(self.times), [c.name for c in channels],
-                         [c.unit for c in channels], np.stack(self.outs, axis=1),
-                         self.max, self.min, wall, steps)
+        fine = np.stack(self.fine_outs, axis=1) if self.fine_outs else None
+        n_d = 0 if self.derived is None else len(self.derived)
+        names = [c.name for c in channels] + (self.derived_names or [f"derived_{i}" for i
+                                                                      in range(n_d)])
+        return RunResult(np.array(self.times), names,
+                         [c.unit for c in channels] + ["-"] * n_d, np.stack(self.outs, axis=1),
+                         self.max, self.min, wall, steps,
+                         np.array(self.fine_times) if self.fine_every else None, fine)

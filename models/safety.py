@@ -227,31 +227,94 @@ def p_exceed(time, channel_data: dict, crit: Criterion, model: str) -> float:
     return 1.0 - survive
 
 
+def sub_bins(dw: np.ndarray, window_s: float) -> np.ndarray:
+    """How many lines each PEM bin of width dw (rad/s) is spread over so that
+    the lines are at most 1 / window_s apart (Hz): K = ceil(df T), at least 1."""
+    return np.maximum(1, np.ceil(np.asarray(dw) / (2 * np.pi) * window_s - 1e-9)).astype(int)
+
+
+def spread_basis(B: np.ndarray, dw: np.ndarray, t: np.ndarray, k: np.ndarray,
+                 t0: float) -> np.ndarray:
+    """The pseudo responses B (2 n_pairs, n_t; re/im interleaved) at the
+    instants t with pair j spread over k_j lines at even spacing dw_j / k_j
+    across its bin, each 1 / k_j of its variance: the bin's pseudo response
+    shifted in frequency, y_j(t) exp(i d (t - t0)) / sqrt(k_j) (the transfer
+    function taken constant across the bin, as the midpoint sum of the
+    variance takes it).  Returns (2 sum k, n_t) in single precision."""
+    parent = np.repeat(np.arange(len(k)), k)
+    first = np.repeat(np.cumsum(k) - k, k)
+    kk = k[parent].astype(float)
+    d = (np.arange(len(parent)) - first + 0.5 - kk / 2) * np.asarray(dw)[parent] / kk
+    y = (B[0::2][parent] + 1j * B[1::2][parent]).astype(np.complex64)
+    y *= (np.exp(1j * np.outer(d, t - t0)) / np.sqrt(kk)[:, None]).astype(np.complex64)
+    out = np.empty((2 * len(parent), len(t)), np.float32)
+    out[0::2], out[1::2] = y.real, y.imag
+    return out
+
+
+REACH_SD = 8.0  # a barrier this many SDs away at every instant is not reached
+
+
+def _out_of_reach(mean: np.ndarray, B: np.ndarray, b: Barrier) -> bool:
+    """Whether barrier b is more than REACH_SD standard deviations from the
+    mean at every instant, on each side it has: then no draw reaches it
+    (each instant's chance is below 1e-15, so below 1e-7 for all draws and
+    instants of a paper-size window together) and the sampling is skipped."""
+    sd = np.sqrt(np.einsum("ij,ij->j", B, B, dtype=np.float64))
+    far = True
+    if b.upper is not None:
+        far &= bool(np.all(b.upper - mean > REACH_SD * sd))
+    if b.lower is not None:
+        far &= bool(np.all(mean - b.lower > REACH_SD * sd))
+    return far
+
+
 def p_exceed_gauss(basis: dict, crit: Criterion, draws: int = 4000,
-                   seed: int = 20150511) -> tuple:
+                   seed: int = 20150511, time: np.ndarray | None = None,
+                   dw: np.ndarray | None = None, chunk: int = 1024) -> tuple:
     """The same probability without a crossing model: the pseudo responses
     are a basis of the Gaussian response, X(t) = MV(t) + sum_j (xi_j Re_j(t)
     + eta_j Im_j(t)) with xi, eta independent N(0, 1) (its covariance is
     sum_j Re_j Re_j' + Im_j Im_j', PEM's), so drawing xi, eta gives sample
-    paths of the Gaussian process at the output instants.  basis: channel
-    -> (mean (n_t,), pseudo responses (2 n_pairs, n_t), re/im interleaved).
+    paths of the Gaussian process at the instants the responses were kept
+    (safety.output_every: by default as often as MCM's extremes, so that a
+    crest between two of them is missed by neither).  basis: channel ->
+    (mean (n_t,), pseudo responses (2 n_pairs, n_t), re/im interleaved).
+
+    With ``time`` (n_t,) and the bins' widths ``dw`` (n_pairs,) rad/s, each
+    bin is a band, not a line: a sum of lines df apart repeats itself after
+    1 / df, so over a window longer than that the paths see the same crests
+    again and their maximum is too low (a 43-47 Hz band on 5 bins over
+    7.7 s: 0.013 for 0.05), though the variance is right.  Each bin is then
+    spread over sub_bins lines (spread_basis), the variance unchanged.
     Returns (probability, its sampling error)."""
     rng = np.random.default_rng(seed)
-    chans = list(basis)
-    n_b = basis[chans[0]][1].shape[0]
-    hits = 0
-    for start in range(0, draws, 500):
-        z = rng.standard_normal((n_b, min(500, draws - start)))
-        hit = np.zeros(z.shape[1], bool)
-        for b in crit.barriers:
-            mean, B = basis[b.channel]
-            x = mean[:, None] + B.T @ z  # (n_t, draws)
+    spread = time is not None and dw is not None and len(time) > 1
+    first = basis[crit.barriers[0].channel][1]
+    k = sub_bins(dw, float(time[-1] - time[0])) if spread else \
+        np.ones(first.shape[0] // 2, int)
+    z = rng.standard_normal((2 * int(k.sum()), draws)).astype(np.float32)
+    hit = np.zeros(draws, bool)
+    for b in crit.barriers:
+        mean, B = basis[b.channel]
+        if _out_of_reach(mean, B, b):
+            continue
+        pend = np.flatnonzero(~hit)  # a draw that has crossed is done: the rest only
+        for a in range(0, B.shape[1], chunk):
+            if not len(pend):
+                break
+            part = B[:, a:a + chunk]
+            part = spread_basis(part, dw, time[a:a + chunk], k, time[0]) if spread else \
+                np.asarray(part, np.float32)
+            x = mean[a:a + chunk, None] + part.T @ z[:, pend]  # (instants, pending draws)
+            crossed = np.zeros(len(pend), bool)
             if b.upper is not None:
-                hit |= x.max(axis=0) > b.upper
+                crossed |= x.max(axis=0) > b.upper
             if b.lower is not None:
-                hit |= x.min(axis=0) < b.lower
-        hits += int(hit.sum())
-    p = hits / draws
+                crossed |= x.min(axis=0) < b.lower
+            hit[pend[crossed]] = True
+            pend = pend[~crossed]
+    p = float(hit.mean())
     return p, share_error(p, draws)
 
 

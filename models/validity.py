@@ -26,8 +26,9 @@ understands; stored as the root attributes ``valid`` and ``validity``
   little of the response.
 * **Output step of the running-safety estimate.**  The Gaussian sampling
   of the pseudo responses (models.safety.p_exceed_gauss) sees a response
-  only at the stored instants, run.output_every solver steps apart; a
-  crest between two of them is missed.  Per criterion the loss of a crest
+  only at the instants they were kept, safety.output_every solver steps
+  apart (by default as often as MCM's extremes); a crest between two of
+  them is missed.  Per criterion the loss of a crest
   is taken from the channel's mean frequency nu0 (models.safety.
   mean_frequency, from the PEM bins): a sinusoid of frequency nu0 sampled
   dt apart loses at worst 1 - cos(pi nu0 dt) of its crest
@@ -70,7 +71,7 @@ from .safety import sampled_peak_loss
 STEPS_PER_PERIOD = 10
 GRID_TOLERANCE = 0.02  # estimated error of a channel's variance that gets a note
 GRID_ORDER = 2  # the midpoint rule's order: its error falls as h^2 on a resolved integrand
-OUTPUT_STEP_TOLERANCE = GRID_TOLERANCE  # loss of a crest between stored instants
+OUTPUT_STEP_TOLERANCE = GRID_TOLERANCE  # loss of a crest between kept instants
 
 
 def excitation_top_hz(p: dict) -> list:
@@ -191,9 +192,9 @@ def irregularity_grid(p: dict, stats: dict) -> list:
 
 def output_step(nu0_hz: dict, solver_dt: float, every: int, every_min: int = 1) -> list:
     """The note on the running-safety estimate when the crests of a
-    criterion's channels may fall between the stored instants: nu0_hz
+    criterion's channels may fall between the kept instants: nu0_hz
     {criterion: mean frequency (Hz)}, the instants ``every`` steps of
-    ``solver_dt`` apart, ``every_min`` the smallest run.output_every the
+    ``solver_dt`` apart, ``every_min`` the smallest safety.output_every the
     engine allows.  The three largest losses, one line; [] if none is above
     OUTPUT_STEP_TOLERANCE."""
     dt = every * solver_dt
@@ -206,12 +207,12 @@ def output_step(nu0_hz: dict, solver_dt: float, every: int, every_min: int = 1) 
     more = f" and {len(bad) - 3} more criteria" if len(bad) > 3 else ""
     fine = every_min * solver_dt
     then = max(sampled_peak_loss(f, fine) for _, _, f in bad)
-    fix = (f"set run.output_every = {every_min} ({1e3 * fine:.3g} ms: up to "
+    fix = (f"set safety.output_every = 0 ({1e3 * fine:.3g} ms: up to "
            f"{100 * then:.2g} %)" if every_min < every else "")
     if then > OUTPUT_STEP_TOLERANCE:
         fix += (" and " if fix else "") + "reduce solver.dt"
-    return [f"output step too coarse for the running-safety estimate: the stored instants "
-            f"are {1e3 * dt:.3g} ms apart (run.output_every = {every}), and the crests of "
+    return [f"output step too coarse for the running-safety estimate: the kept instants "
+            f"are {1e3 * dt:.3g} ms apart (safety.output_every = {every}), and the crests of "
             f"{worst}{more} can fall between them (1 - cos(pi nu0 dt), a sinusoid's at "
             f"worst), so the Gaussian-sampling estimate may be low there; {fix}"]
 

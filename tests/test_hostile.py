@@ -295,6 +295,10 @@ def test_exit_code_table():
 # ------------------------------------------------------------------ check == run
 SAME_BAD = {
     "output_every": ("[run]\noutput_every = 100000\n", [], "run.output_every"),
+    "safety_output_every": ("[cosim]\nstep = 0.002\n[run]\noutput_every = 10\n"
+                            "[safety]\noutput_every = 3\n", [], "safety.output_every"),
+    "safety_output_every_negative": ("[safety]\noutput_every = -1\n", [],
+                                     "safety.output_every"),
     "dask_key": ('[run]\ndask = "foo"\n', [], "run.dask"),
     "dask_option": ("", ["--dask", "foo"], "--dask"),
     "dask_port": ("", ["--dask", "tcp://host:99999"], "--dask"),

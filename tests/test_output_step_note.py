@@ -1,5 +1,6 @@
-"""The running-safety estimate sees a response only at the stored instants
-(run.output_every solver steps apart): the loss of a crest between them,
+"""The running-safety estimate sees a response only at the instants its
+pseudo responses were kept (safety.output_every solver steps apart; by
+default as often as MCM's extremes, whatever run.output_every): the loss of a crest between them,
 1 - cos(pi nu0 dt) at worst (models.safety.sampled_peak_loss), with nu0 the
 channel's mean frequency from the PEM bins (models.safety.mean_frequency),
 checked against closed forms (a flat band's second moment; a sinusoid's
@@ -16,7 +17,7 @@ import numpy as np
 
 from railquake.master import report
 from railquake.master.run import execute
-from railquake.master.scenario import load
+from railquake.master.scenario import Scenario, load, to_toml
 from railquake.master.summary import safety_lines, safety_rows
 from railquake.models import safety, validity
 from railquake.models.safety import Barrier, Criterion
@@ -104,19 +105,26 @@ def test_the_note_names_the_criterion_the_step_and_what_to_set():
     assert len(note) == 1
     loss = safety.sampled_peak_loss(44.7, 0.005)
     for words in ("trailer_wheel_load_reduction", "44.7 Hz", "5 ms", f"{100 * loss:.2g} %",
-                  "run.output_every = 1"):
+                  "safety.output_every = 0"):
         assert words in note[0], (words, note)
     assert "carbody" not in note[0]
     assert validity.output_step(nu0, 0.001, 1) == []
     # the co-simulation cannot store finer than its communication step
-    assert "run.output_every = 2" in validity.output_step(nu0, 0.001, 6, 2)[0]
+    assert "safety.output_every = 0 (2 ms" in validity.output_step(nu0, 0.001, 6, 2)[0]
     assert "reduce solver.dt" in validity.output_step(nu0, 0.004, 1)[0]
 
 
+def tiny(**safety_keys) -> Scenario:
+    p = load(DATA / "tiny.toml").params
+    p["safety"].update(safety_keys)
+    return Scenario(None, to_toml(p), p)
+
+
 def test_the_summary_and_the_report_print_the_note(tmp_path):
-    """tiny.toml (4 ms between stored instants): the note names exactly the
-    criteria whose stored loss is above 2 %; none when the step is fine."""
-    out = execute(load(DATA / "tiny.toml"), "pem", "monolithic", tmp_path / "tiny.h5",
+    """tiny.toml with the pseudo responses kept every 4 ms (safety.output_every
+    = 2): the note names exactly the criteria whose loss is above 2 %; none
+    when the step is fine."""
+    out = execute(tiny(output_every=2), "pem", "monolithic", tmp_path / "tiny.h5",
                   workers=1, progress=False)
     with h5py.File(out) as f:
         rows = safety_rows(f)
@@ -132,3 +140,29 @@ def test_the_summary_and_the_report_print_the_note(tmp_path):
     with h5py.File(out, "r+") as f:
         f["safety"].attrs["solver_dt"] = 1e-5  # as if stored every 20 us
     assert not [line for line in safety_lines(out) if "note:" in line]
+
+
+def test_by_default_the_estimate_sees_every_step_whatever_the_output_step(tmp_path):
+    """tiny.toml stores every 2nd step (run.output_every = 2); by default the
+    criteria's pseudo responses are kept at every step, bit for bit those of
+    a run that stores every step, so the estimates are the same; kept every
+    2nd step they differ, and the note asks for safety.output_every = 0."""
+    runs = {}
+    for name, every, keep in (("default", 2, 0), ("every", 1, 0), ("coarse", 2, 2)):
+        p = load(DATA / "tiny.toml").params
+        p["run"]["output_every"], p["safety"]["output_every"] = every, keep
+        out = execute(Scenario(None, to_toml(p), p), "pem", "monolithic",
+                      tmp_path / f"{name}.h5", workers=1, progress=False)
+        with h5py.File(out) as f:
+            runs[name] = (f["raw/basis_time"][:], f["raw/pem_basis"][:],
+                          {r["criterion"]: r["estimate"] for r in safety_rows(f)},
+                          [n for n in safety_lines(out) if "note:" in n])
+    t_def, b_def, est_def, notes_def = runs["default"]
+    t_all, b_all, est_all, notes_all = runs["every"]
+    assert np.allclose(np.diff(t_def), 0.002) and np.array_equal(t_def, t_all)
+    assert np.array_equal(b_def, b_all) and est_def == est_all
+    # tiny's 2 ms solver step is itself coarse for its 45 Hz band: only that is said
+    assert notes_def == notes_all and "safety.output_every = 0" not in notes_def[0]
+    t_c, b_c, est_c, notes_c = runs["coarse"]
+    assert np.allclose(np.diff(t_c), 0.004) and np.array_equal(b_c, b_def[:, :, ::2])
+    assert "safety.output_every = 0" in notes_c[0] and est_c != est_def

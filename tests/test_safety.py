@@ -26,10 +26,10 @@ N_MCM = 200
 # the quick scenario cut to one motor car on 2 spans, irregularities alone, its
 # converged irregularity grid (96 adaptive bins: with 16 log bins the wheel-load
 # decrement's variance is low enough to move its probability from 0.88 to 0.74),
-# the pseudo responses kept at every step (output_every = 1: the 45 Hz wheel-load
-# response peaks between 5 ms output instants)
+# quick's output step (5 ms: the pseudo responses of the criteria are kept at
+# every step by default, safety.output_every = 0, as MCM's extremes are)
 CASE = {("train", "n_trailers"): 0, ("bridge", "n_spans"): 2, ("pem", "n_seismic"): 16,
-        ("run", "lanes"): 200, ("run", "output_every"): 1, ("mcm", "n_samples"): N_MCM,
+        ("run", "lanes"): 200, ("mcm", "n_samples"): N_MCM,
         ("safety", "carbody_vertical_acc"): 0.25, ("safety", "derailment_coefficient"): 0.3,
         ("seismic", "enabled"): False}
 CHECKED = ("motor_derailment_coefficient", "motor_wheel_load_reduction",
