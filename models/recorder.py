@@ -41,7 +41,6 @@ class Keep:
     extremes do (models.safety)."""
 
     derived: np.ndarray | None = None  # (n_derived, n_channels)
-    derived_names: tuple = ()
     fine_rows: tuple = ()
     fine_every: int = 0  # in solver steps at the engine interface, outputs in a Recorder
 
@@ -69,7 +68,6 @@ class Recorder:
         self.times, self.outs = [], []
         keep = keep or Keep()
         self.derived = None if keep.derived is None or not len(keep.derived) else keep.derived
-        self.derived_names = list(keep.derived_names)
         self.fine_rows, self.fine_every = np.asarray(keep.fine_rows, int), keep.fine_every
         self.fine_times, self.fine_outs = [], []
         self.max = self.min = None
@@ -118,9 +116,9 @@ class Recorder:
     def result(self, channels, wall: float, steps: int) -> RunResult:
         fine = np.stack(self.fine_outs, axis=1) if self.fine_outs else None
         n_d = 0 if self.derived is None else len(self.derived)
-        names = [c.name for c in channels] + (self.derived_names or [f"derived_{i}" for i
-                                                                      in range(n_d)])
-        return RunResult(np.array(self.times), names,
-                         [c.unit for c in channels] + ["-"] * n_d, np.stack(self.outs, axis=1),
+        # the derived channels' names and units are the caller's (master.run.Plan)
+        return RunResult(np.array(self.times),
+                         [c.name for c in channels] + [f"derived_{i}" for i in range(n_d)],
+                         [c.unit for c in channels] + [""] * n_d, np.stack(self.outs, axis=1),
                          self.max, self.min, wall, steps,
                          np.array(self.fine_times) if self.fine_every else None, fine)
