@@ -285,7 +285,7 @@ def p_exceed_gauss(basis: dict, crit: Criterion, draws: int = 4000,
     bin is a band, not a line: a sum of lines df apart repeats itself after
     1 / df, so over a window longer than that the paths see the same crests
     again and their maximum is too low (a 43-47 Hz band on 5 bins over
-    7.7 s: 0.013 for 0.05), though the variance is right.  Each bin is then
+    7.7 s: 0.009 for 0.057), though the variance is right.  Each bin is then
     spread over sub_bins lines (spread_basis), the variance unchanged.
     Returns (probability, its sampling error)."""
     rng = np.random.default_rng(seed)
