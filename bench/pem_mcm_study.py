@@ -77,8 +77,9 @@ def scenario(path: str, samples: int, sets: list) -> Scenario:
     return Scenario(None, to_toml(p), p)
 
 
-def window_mask(f) -> np.ndarray:
-    t = f["time"][:]
+def window_mask(f, t: np.ndarray | None = None) -> np.ndarray:
+    """The analysis window's instants of ``t`` (default: the stored ones)."""
+    t = f["time"][:] if t is None else t
     return (t >= f.attrs["window_start"] - 1e-9) & (t <= f.attrs["window_end"] + 1e-9)
 
 
@@ -154,13 +155,14 @@ def recompute_gauss(path: Path) -> dict:
         basis_names = [str(n) for n in raw.attrs["basis_channels"]]
         fine = "basis_time" in raw  # 0.4.0: kept at their own instants
         t = raw["basis_time"][:] if fine else f["time"][:]
-        a = f["safety"].attrs
-        m = (t >= a["window_start"] - 1e-9) & (t <= a["window_end"] + 1e-9)
+        m = window_mask(f, t)
         dw = raw["pem_rows"]["dw"]
+        p = resolve(tomllib.loads(str(f.attrs["scenario"])))
+        axles = {car: p[car]["axle_load"] for car in ("motor", "trailer")}
+        crits = {c.name: c for c in safety.criteria(names, p, axles)}
         for name, g in f["safety"].items():
             chans = [str(c) for c in g.attrs["channels"]]
-            crit = next(c for c in safety.criteria(names, _params(f), _axles(f))
-                        if c.name == name)
+            crit = crits[name]
             basis = {}
             for ch in chans:
                 mean = raw["basis_mean"][basis_names.index(ch)] if fine else \
@@ -168,15 +170,6 @@ def recompute_gauss(path: Path) -> dict:
                 basis[ch] = (mean[m], raw["pem_basis"][basis_names.index(ch)][:, m])
             out[name] = safety.p_exceed_gauss(basis, crit, time=t[m], dw=dw)
     return out
-
-
-def _params(f) -> dict:
-    return resolve(tomllib.loads(str(f.attrs["scenario"])))
-
-
-def _axles(f) -> dict:
-    p = _params(f)
-    return {car: p[car]["axle_load"] for car in ("motor", "trailer")}
 
 
 def timing(path: str, sets: list, lanes: int, steps: int, repeat: int) -> None:
