@@ -30,9 +30,15 @@ marshal     the FMU boundary: a sweep of 1 to 10^5 values per fmi2GetReal /
             lanes) in one call and in the master's slices; and what of it is
             our slave's conversion of pythonfmu's Python lists.
 batch-steps one batch of 201 lanes of the paper case's independent PEM plan
-            through the FMUs and the monolithic engine: milliseconds per
-            communication step (200 steps after 20), their ratio and the
-            values crossing per step.
+            through the FMUs and the monolithic engine: CPU milliseconds per
+            communication step in alternating chunks of 10 steps (16 pairs,
+            in one process: the machine's drift falls on both), their ratio
+            (median, quartiles) and the values crossing per step.
+quick-steps the same on the quick scenario at 41 lanes (B's batch) and 449
+            (make run's), steps only.
+step-split  where an FMU step's CPU time goes on the quick scenario (41 and
+            449 lanes): the master's calls, the units' output groups and
+            the shared numerics, ms per step.
 user-vehicle  the quick PEM end to end by every vehicle path (the FMUs built
             before the clock starts): the built-in batched unit, a C vehicle
             FMU one instance per lane (tests/data/user_vehicle/c_vehicle.py)
@@ -420,40 +426,167 @@ def part_steps(cases=(("scenarios/quick.toml", 193, 400), ("scenarios/paper_7_1.
                fmu_values_per_lane_and_step=per_step, peak_mb=peak_mb())
 
 
-def part_batch_steps(starts=(0, 1700), n_lanes=201, steps=200, warm=20):
-    """Milliseconds per communication step of one batch of the paper case's
-    independent PEM plan (200 frequencies) through the FMUs and through the
-    monolithic engine, after ``warm`` steps, the channels read every
-    run.output_every steps as the runs do, and the values crossing per
-    step: a batch of the default size starting at each lane of ``starts``
-    (0: vertical, 1700: seismic_y).  The whole run is twelve such batches
-    of 8320 steps, six per worker."""
-    from railquake.master import cosim
+def alternating_steps(eng, mono, p, lanes, gravity, chunk: int = 10, pairs: int = 16,
+                      warm: int = 20):
+    """CPU ms per communication step of one batch through the FMUs and through
+    the monolithic engine, in one process, in alternating chunks of ``chunk``
+    steps (``pairs`` of them, the first of a pair swapped every other pair),
+    the channels read every run.output_every steps as the runs do: the
+    machine's drift over a minute (up to 25 % here) falls on both engines
+    alike.  (medians of each, median and quartiles of the pairs' ratios)."""
+    every = p["run"]["output_every"]
+    H = p["cosim"]["step"]
+    m = int(round(H / p["solver"]["dt"]))
+    exc = lanes.excitation(p, mono.speed)
+    grav = np.asarray(gravity, float)
+    with cosim.CosimRun(eng, lanes.table(), grav) as run:
+        read, state = run._read_channels, {"k": 0, "st": mono.begin(exc, grav), "km": 0}
 
+        def fmu(n):
+            c0 = time.process_time()
+            for _ in range(n):
+                k = state["k"]
+                run.step(k * H, H, read if (k + 1) % (every // m) == 0 else None)
+                state["k"] = k + 1
+            return 1e3 * (time.process_time() - c0) / n
+
+        def monolithic(n):
+            c0 = time.process_time()
+            for _ in range(n * m):
+                st = state["st"] = mono.advance(state["st"], exc, grav)
+                state["km"] += 1
+                if state["km"] % every == 0:
+                    mono.outputs(st.t, st.X, st.V, st.A, st.ops, st.values, grav,
+                                 rows=st.rows)
+            return 1e3 * (time.process_time() - c0) / n
+
+        fmu(warm), monolithic(warm)
+        got = []
+        for i in range(pairs):
+            if i % 2:
+                b = monolithic(chunk)
+                a = fmu(chunk)
+            else:
+                a = fmu(chunk)
+                b = monolithic(chunk)
+            got.append((a, b))
+        values = run.values_per_step()
+    a, b = np.array(got).T
+    r = a / b
+    return dict(ms_per_step=float(np.median(a)), ms_per_step_monolithic=float(np.median(b)),
+                ratio=float(np.median(r)), ratio_q1=float(np.quantile(r, 0.25)),
+                ratio_q3=float(np.quantile(r, 0.75)), chunk=chunk, pairs=pairs,
+                values_per_step=values)
+
+
+def part_batch_steps(starts=(0, 1700), n_lanes=201, chunk=10, pairs=16):
+    """Milliseconds per communication step (CPU) of one batch of the paper
+    case's independent PEM plan (200 frequencies) through the FMUs and
+    through the monolithic engine, alternating (alternating_steps): a batch
+    of the default size starting at each lane of ``starts`` (0: vertical,
+    1700: seismic_y).  The whole run is twelve such batches of 8320 steps,
+    six per worker."""
     p = params("scenarios/paper_7_1.toml")
     p["pem"]["n_irregularity"] = p["pem"]["n_seismic"] = 200
     p["run"]["lanes"] = n_lanes
-    every = p["run"]["output_every"]
     pem, _ = ex.pem_plan(p, p["train"]["speed_kmh"] / 3.6)
     eng, mono = cosim.CosimEngine(p), Monolithic(System(p))
-    H = p["cosim"]["step"]
     for start in starts:
         sel = ex.LaneSet(0, pem[start:start + n_lanes])
-        grav = np.zeros(n_lanes)
-        with cosim.CosimRun(eng, sel.table(), grav) as run:
-            read = run._read_channels
-            for k in range(warm + steps):
-                if k == warm:
-                    t0 = time.perf_counter()
-                run.step(k * H, H, read if (k + 1) % every == 0 else None)
-            ms = 1e3 * (time.perf_counter() - t0) / steps
-            values = run.values_per_step()
-        ms_mono = 1e3 * _stepping(mono, p, sel, grav, steps, warm, every)[1] / steps
+        got = alternating_steps(eng, mono, p, sel, np.zeros(n_lanes), chunk, pairs)
         report(f"batch steps paper {start}-{start + n_lanes - 1}",
                sources=sorted({lane.source for lane in pem[start:start + n_lanes]}),
-               lanes=n_lanes, ms_per_step=ms, ms_per_step_monolithic=ms_mono,
-               ratio=ms / ms_mono, values_per_step=values,
-               batch_of_8320_steps_s=ms * 8.32, peak_mb=peak_mb())
+               lanes=n_lanes, **got, batch_of_8320_steps_s=got["ms_per_step"] * 8.32,
+               peak_mb=peak_mb())
+
+
+def part_quick_steps(sizes=(41, 449), chunk=20, pairs=20):
+    """The same on the quick scenario (issue 21's quick step ratio): the
+    mean lane and PEM lanes, 41 lanes (``--part B``'s batch) and 449
+    (make run's), steps only, alternating."""
+    for n in sizes:
+        p = params("scenarios/quick.toml")
+        lanes, grav = pem_batch(p, n - 1, mean=True)
+        p["run"]["lanes"] = len(grav)
+        got = alternating_steps(cosim.CosimEngine(p), Monolithic(System(p)), p, lanes, grav,
+                                chunk, pairs)
+        report(f"quick steps {len(grav)} lanes", lanes=len(grav), **got, peak_mb=peak_mb())
+
+
+def part_step_split(sizes=(41, 449), steps=100, warm=20):
+    """Where an FMU step's CPU time goes (quick, the mean lane and PEM
+    lanes): the master's calls, the units' methods and their output groups
+    and the shared numerics, each wrapped in a CPU-time accumulator (a few
+    microseconds of overhead per call), ms per communication step.  Nested:
+    a call's time includes what it calls."""
+    import collections
+    import functools
+
+    from railquake.fmus import base as fb
+    from railquake.models import cosim_sides, coupled_solver
+    from railquake.models.excitation import lanes as exl
+
+    acc, cnt = collections.defaultdict(float), collections.Counter()
+
+    def timed(label, f, by_unit=False):
+        @functools.wraps(f)
+        def g(*a, **k):
+            c0 = time.process_time()
+            try:
+                return f(*a, **k)
+            finally:  # a slave's method under its unit's class name
+                key = f"{type(a[0]).__name__}.{label}" if by_unit else label
+                acc[key] += time.process_time() - c0
+                cnt[key] += 1
+        return g
+
+    saved = []
+
+    def wrap(cls, name):
+        saved.append((cls, name, cls.__dict__[name]))
+        by_unit = cls is fb.VectorSlave
+        setattr(cls, name, timed(name if by_unit else f"{cls.__name__}.{name}",
+                                 cls.__dict__[name], by_unit))
+
+    def group(self, indices, compute):  # the units' output groups, by name
+        return group.orig(self, indices,
+                          timed(f"output {type(self).__name__}.{compute.__name__}", compute))
+
+    group.orig = fb.VectorSlave.output_group
+    targets = [(cosim.CosimRun, "step"), (cosim.CosimRun, "_check"),
+               (cosim.CosimRun, "_read_channels"), (fmu_unit.FmuUnit, "do"),
+               (fmu_unit.FmuUnit, "get"), (fmu_unit.FmuUnit, "set"),
+               (fb.VectorSlave, "get_real_into"), (fb.VectorSlave, "set_real_from"),
+               (fb.VectorSlave, "do_step"),
+               (coupled_solver.CoupledSolver, "advance"),
+               (cosim_sides.StructureSide, "freeze"), (cosim_sides.StructureSide, "_motion_of"),
+               (cosim_sides.StructureSide, "outputs"), (cosim_sides.VehicleSide, "step"),
+               (cosim_sides.VehicleSide, "forces"), (cosim_sides.VehicleSide, "predicted_rates"),
+               (exl.LaneExcitation, "__call__")]
+    try:
+        for cls, name in targets:
+            wrap(cls, name)
+        fb.VectorSlave.output_group = group
+        for n in sizes:
+            p = params("scenarios/quick.toml")
+            lanes, grav = pem_batch(p, n - 1, mean=True)
+            p["run"]["lanes"] = len(grav)
+            every, H = p["run"]["output_every"], p["cosim"]["step"]
+            m = int(round(H / p["solver"]["dt"]))
+            with cosim.CosimRun(cosim.CosimEngine(p), lanes.table(), np.asarray(grav)) as run:
+                for k in range(warm + steps):
+                    if k == warm:
+                        acc.clear(), cnt.clear()
+                    run.step(k * H, H, run._read_channels
+                             if (k + 1) % (every // m) == 0 else None)
+            report(f"step split quick {len(grav)} lanes", steps=steps,
+                   ms_per_step={k: round(1e3 * v / steps, 3)
+                                for k, v in sorted(acc.items(), key=lambda kv: -kv[1])},
+                   calls_per_step={k: cnt[k] / steps for k in acc})
+    finally:
+        fb.VectorSlave.output_group = group.orig
+        for cls, name, f in saved:
+            setattr(cls, name, f)
 
 
 SWEEP = (1, 10**3, 8192, 10**4, 10**5)
@@ -622,6 +755,7 @@ def part_user_vehicle(path="scenarios/quick.toml"):
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
          "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
+         "quick-steps": part_quick_steps, "step-split": part_step_split,
          "marshal": part_marshal, "quick-one-worker": part_quick_one_worker,
          "setup": part_setup,
          "user-vehicle": part_user_vehicle}

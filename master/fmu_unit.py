@@ -115,8 +115,13 @@ def keep_variables(path) -> None:
     master before it starts its workers, which would otherwise each parse
     it side by side after a build."""
     digest = _digest(path)
-    if not (VARIABLES_CACHE / f"{digest}.json").is_file():
+    if not _table_path(digest).is_file():
         _store_variables(digest, parse_variables(path))
+
+
+def _table_path(digest: str):
+    """Where the variable table of the FMU of this SHA-256 is kept."""
+    return VARIABLES_CACHE / f"{digest}.json"
 
 
 def _digest(path) -> str:
@@ -126,7 +131,7 @@ def _digest(path) -> str:
 
 def _cached_variables(digest: str) -> tuple | None:
     try:
-        with open(VARIABLES_CACHE / f"{digest}.json") as f:
+        with open(_table_path(digest)) as f:
             d = json.load(f)
         if d["format"] != _TABLE_FORMAT:
             return None
@@ -147,7 +152,7 @@ def _store_variables(digest: str, table: tuple) -> None:
         try:
             with os.fdopen(fd, "w") as f:
                 json.dump(doc, f, separators=(",", ":"))
-            os.replace(tmp, VARIABLES_CACHE / f"{digest}.json")  # whole, or not at all
+            os.replace(tmp, _table_path(digest))  # whole, or not at all
         except BaseException:
             os.unlink(tmp)
             raise

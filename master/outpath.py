@@ -1,7 +1,10 @@
 """What ``--out`` may be, for every command: checked before anything runs.
 
-* ``run`` and ``ssd`` write one file: ``--out`` must be a regular file (it is
-  replaced when the command has finished) or a path that does not exist yet.
+* ``run`` and ``ssd`` write one file: ``--out`` must be a path that does not
+  exist yet or a file of the kind the command writes (a railquake results
+  file, an SSP archive), which is replaced when the command has finished.
+  Any other file there is the user's (a scenario given as ``--out`` by
+  mistake, their own data) and is refused, not replaced.
 * ``report``, ``compare``, ``sweep`` and ``build-fmus`` write into a folder:
   ``--out`` must be a folder or a path that does not exist yet.
 
@@ -75,10 +78,13 @@ def _given(value, default) -> Path:
     return Path(value)
 
 
-def file_out(value, default, siblings=()) -> Path:
+def file_out(value, default, siblings=(), replaces=None) -> Path:
     """``--out`` of a command that writes one file (``run``, ``ssd``);
     ``siblings``: suffixes of files written next to it first (``.partial``,
-    ``.lock``), which must be regular files or absent too."""
+    ``.lock``), which must be regular files or absent too; ``replaces``:
+    (what, why_not), an existing file at ``--out`` is replaced only if it
+    is ``what`` the command writes: ``why_not(path)`` is None for one, else
+    what the file is instead."""
     path = _given(value, default)
     for p in (path, *(path.with_name(path.name + s) for s in siblings)):
         st = _target(p)
@@ -88,6 +94,12 @@ def file_out(value, default, siblings=()) -> Path:
             name = "--out" if p == path else f"--out {path}: the file next to it"
             raise InputError(f"{name} {p} is {_what(st.st_mode)}, not a file this command "
                              f"writes{hint}")
+    if replaces is not None and path.is_file():
+        what, why_not = replaces
+        reason = why_not(path)
+        if reason is not None:
+            raise InputError(f"--out {path} is {reason}; only {what} is replaced: give "
+                             "another path, or remove the file first")
     _parent_ready(path)
     return path
 

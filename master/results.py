@@ -75,9 +75,24 @@ def partial_path(out: Path) -> Path:
 
 
 def check_out(out: Path) -> None:
-    """Refuse an --out that is not a regular file or a new path, or whose
-    partial or lock file next to it is not (master.outpath)."""
-    file_out(out, out, siblings=(".partial", ".lock"))
+    """Refuse an --out that is not a new path or a railquake results file,
+    or whose partial or lock file next to it is not a regular file
+    (master.outpath): a run replaces only a results file."""
+    file_out(out, out, siblings=(".partial", ".lock"), replaces=REPLACES)
+
+
+def not_results(path: Path) -> str | None:
+    """None for an HDF5 file a railquake run wrote (it carries a run key; of
+    any results version, complete or not), else what the file is."""
+    try:
+        with h5py.File(path, "r") as f:
+            ours = "run_key" in f.attrs
+    except OSError as e:
+        return unreadable(path, e)
+    return None if ours else "an HDF5 file without a run key, not a railquake results file"
+
+
+REPLACES = ("a railquake results file", not_results)  # what check_out lets a run replace
 
 
 class OutputLock:

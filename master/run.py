@@ -33,8 +33,8 @@ from .executors import Executor, worker_count
 from .fmu_trial import try_user_fmu
 from .fmu_unit import keep_variables
 from .outpath import file_out
-from .results import (OutputError, OutputLock, ResultsFile, check_out, partial_path,
-                      resume_source, run_key)
+from .results import (REPLACES, OutputError, OutputLock, ResultsFile, check_out,
+                      partial_path, resume_source, run_key)
 from .scenario import Scenario, load
 from .summary import print_summary
 
@@ -340,7 +340,8 @@ def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> i
     p = sc.params
     plan = plan or make_plan(p, args.method, user_vehicle.report_outline(p), args.engine)
     dask = getattr(args, "dask", None) or p["run"]["dask"] or None
-    out = file_out(args.out, f"results/{sc.name}.h5", siblings=(".partial", ".lock"))
+    out = file_out(args.out, f"results/{sc.name}.h5", siblings=(".partial", ".lock"),
+                   replaces=REPLACES)
     t0 = time.perf_counter()
     try:
         execute(sc, args.method, args.engine, out, args.workers, args.resume,

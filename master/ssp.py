@@ -295,9 +295,21 @@ def _write(sc, out: Path):
     return out, info
 
 
+def not_ssp(path: Path) -> str | None:
+    """None for a zip archive with a SystemStructure.ssd (what ``ssd``
+    writes, and so may replace), else what the file is."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            ours = "SystemStructure.ssd" in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return "not a zip archive, so not an SSP archive"
+    return None if ours else "a zip archive without a SystemStructure.ssd"
+
+
 def ssd_command(args) -> int:
     sc = _scenario(args.scenario)
-    out = file_out(args.out, f"build/ssp/{sc.name}.ssp")  # master.outpath
+    out = file_out(args.out, f"build/ssp/{sc.name}.ssp",  # master.outpath
+                   replaces=("an SSP archive", not_ssp))
     path, info = _write(sc, out)
     n_par = ", ".join(f"{k} {n}" for k, n in info["parameters"].items())
     print(f"{path}: {sc.name}, gravity-only run 0-{info['stop']:g} s, step {info['step']:g} s; "

@@ -319,7 +319,11 @@ DEFAULTS: dict[str, dict[str, Param]] = {
         "kappa": P(3.0, "-", "kappa of Eq. 30", "paper 7.2", lo=0.0),
     },
     "mcm": {
-        "n_samples": P(1500, "-", "number of Monte Carlo samples", "paper 7.2", lo=1),
+        # at most a million: a variance's sampling error is then 0.14 %, and
+        # at the paper case's 2.5-4.8 s per sample a month on 2 cores; the
+        # plan's batches themselves would take minutes to list beyond it
+        "n_samples": P(1500, "-", "number of Monte Carlo samples", "paper 7.2", lo=1,
+                       hi=1_000_000),
         "seed": P(20150511, "-", "root seed of the sample generator", "-", lo=0),
         "sampler": P("spectral", "-", "how the samples are drawn: from each PSD on its own "
                      "fine set of harmonics, evaluated by FFT on the grids below "

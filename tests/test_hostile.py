@@ -111,6 +111,54 @@ def test_unusable_out_is_one_line_exit_2_and_untouched(tmp_path, capsys, results
     assert (_snapshot(Path(out)), _snapshot(Path(out).parent) if out else None) == before
 
 
+def _foreign_hdf5(tmp):
+    import h5py
+
+    with h5py.File(tmp / "mine.h5", "w") as f:
+        f["data"] = [1.0, 2.0]
+    return tmp / "mine.h5"
+
+
+def _foreign_zip(tmp):
+    with zipfile.ZipFile(tmp / "mine.ssp", "w") as z:
+        z.writestr("notes.txt", "mine")
+    return tmp / "mine.ssp"
+
+
+def _scenario_copy(tmp):
+    return _made(tmp / "q.toml", lambda p: p.write_bytes(QUICK.read_bytes()))
+
+
+@pytest.mark.parametrize("make", [_scenario_copy, _file, _foreign_hdf5, _foreign_zip])
+@pytest.mark.parametrize("command", FILE_COMMANDS)
+def test_a_file_the_command_did_not_write_is_not_replaced(tmp_path, capsys, command, make):
+    """run and ssd replace only a file of their own kind: the scenario given
+    as --out by mistake, a user's text, HDF5 or zip file is one line naming
+    --out, exit 2, and kept byte for byte (it was replaced before)."""
+    out = make(tmp_path)
+    before = out.read_bytes()
+    argv = _argv(command, tmp_path / "unused.h5")
+    if make is _scenario_copy:
+        argv = [argv[0], out, *argv[2:]]  # the scenario is the --out itself
+    rc, err = cli(capsys, *argv, f"--out={out}")
+    line = one_line(err)
+    assert rc == 2 and "--out" in line and "only" in line and str(out) in line, err
+    assert out.read_bytes() == before
+
+
+def test_a_results_file_or_ssp_archive_is_replaceable(tmp_path, results):
+    """What run and ssd write, they may replace (a rerun into one file)."""
+    from railquake.master import results as results_mod
+    from railquake.master.ssp import not_ssp
+
+    results_mod.check_out(results)  # no error
+    assert results_mod.not_results(results) is None
+    with zipfile.ZipFile(tmp_path / "s.ssp", "w") as z:
+        z.writestr("SystemStructure.ssd", "<ssd/>")
+    assert not_ssp(tmp_path / "s.ssp") is None
+    assert not_ssp(_foreign_zip(tmp_path)) is not None
+
+
 def test_a_stale_lock_or_partial_that_is_not_a_file_is_refused(tmp_path, capsys):
     """The partial file written next to --out must be a file too: a FIFO
     there would block the run (h5py opening it) instead of failing."""
@@ -148,8 +196,8 @@ def test_damaged_results_file_is_named_as_damaged(tmp_path, capsys, results, dam
         line = one_line(err)
         assert rc == 2 and word in line and str(bad) in line, (argv, err)
         assert "in use" not in line and "writing" not in line
-        if argv[0] == "run":
-            assert "without --resume" in line and "continue with" not in line
+        if argv[0] == "run":  # not replaced, and no --resume suggested
+            assert "remove the file first" in line and "continue with" not in line
     assert bad.exists()
 
 
@@ -299,6 +347,8 @@ SAME_BAD = {
                             "[safety]\noutput_every = 3\n", [], "safety.output_every"),
     "safety_output_every_negative": ("[safety]\noutput_every = -1\n", [],
                                      "safety.output_every"),
+    "mcm_samples_huge": ("[mcm]\nn_samples = 10000000000\n", ["--method", "mcm"],
+                         "mcm.n_samples"),  # refused at once, not a plan of 10^10 lanes
     "dask_key": ('[run]\ndask = "foo"\n', [], "run.dask"),
     "dask_option": ("", ["--dask", "foo"], "--dask"),
     "dask_port": ("", ["--dask", "tcp://host:99999"], "--dask"),

@@ -132,8 +132,12 @@ def test_resume_of_a_broken_file(tmp_path, capsys, precious, content):
         out.write_bytes(precious.read_bytes()[:200])
     else:
         out.write_bytes(content)
+    before = out.read_bytes()
     rc, err = cli(capsys, "run", toml, "--engine", "monolithic", "--resume", "--out", out)
-    assert rc == 2 and "not a readable HDF5 results file" in one_line(err)
+    line = one_line(err)
+    what = "damaged" if content is None else "not an HDF5 file"
+    assert rc == 2 and what in line and "only a railquake results file" in line, err
+    assert out.read_bytes() == before  # kept: not ours to replace
 
 
 # ------------------------------------------------------------------ divergence
