@@ -261,7 +261,8 @@ def compare_command(args) -> int:
     if len(paths) < 2:
         raise InputError("compare needs at least two results files")
     out = folder_out(args.out,
-                     paths[0].parent / ("compare_" + "_vs_".join(p.stem for p in paths[:3])))
+                     paths[0].parent / ("compare_" + "_vs_".join(p.stem for p in paths[:3])),
+                     writes={"compare.md": b"# Comparison", "compare.csv": b"channel,units,"})
     res = compare(paths, out, plots=not args.no_plots)  # ReportError: exit code 2
     print(f"{out}: compare.md, compare.csv; {len(res['compared'])} channels compared, "
           f"{len(res['skipped'])} not")

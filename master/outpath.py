@@ -6,7 +6,10 @@
   Any other file there is the user's (a scenario given as ``--out`` by
   mistake, their own data) and is refused, not replaced.
 * ``report``, ``compare``, ``sweep`` and ``build-fmus`` write into a folder:
-  ``--out`` must be a folder or a path that does not exist yet.
+  ``--out`` must be a folder or a path that does not exist yet; a file there
+  with the name of one the command writes with a generic name
+  (``summary.md``, ``compare.csv``, ...) is replaced only if it begins as
+  the command's own does, so that a folder of the user's keeps its notes.
 
 Either way its folder must exist or be creatable, and be writable.  Anything
 else (a FIFO, a device, a socket, a symlink to one of them or to nothing, a
@@ -104,17 +107,38 @@ def file_out(value, default, siblings=(), replaces=None) -> Path:
     return path
 
 
-def folder_out(value, default, make: bool = True) -> Path:
+def _not_theirs(folder: Path, writes: dict) -> None:
+    """Refuse a folder holding a file the command would write over that it
+    did not write (its first bytes are not the command's)."""
+    for name, head in writes.items():
+        f = folder / name
+        if not os.path.lexists(f):
+            continue
+        try:
+            with open(f, "rb") as fh:
+                ours = fh.read(len(head)) == head
+        except OSError:
+            ours = False
+        if not ours:
+            raise InputError(f"--out {folder} holds a {name} this command did not write; "
+                             "it is left as it is: give another folder, or move the file")
+
+
+def folder_out(value, default, make: bool = True, writes=None) -> Path:
     """``--out`` of a command that writes into a folder (``report``,
     ``compare``, ``sweep``, ``build-fmus``); the folder is made now, or
     (``make`` false: ``sweep``, which makes it once every case is checked)
-    only checked to be makeable."""
+    only checked to be makeable.  ``writes``: {file name: the bytes the
+    command's own such file begins with}; one there that begins otherwise
+    is the user's and refused."""
     path = _given(value, default)
     st = _target(path)
     if st is not None and not stat.S_ISDIR(st.st_mode):
         what = "a file" if stat.S_ISREG(st.st_mode) else _what(st.st_mode)
         raise InputError(f"--out {path} is {what}, not a folder; give a folder (it is made "
                          "if missing)")
+    if st is not None:
+        _not_theirs(path, writes or {})
     _parent_ready(path, make)
     if not make:
         return path

@@ -65,7 +65,8 @@ class ReportError(InputError):
 def report_command(args) -> int:
     path = Path(args.results)
     check(path)  # ReportError: one line, exit code 2 (master.errors)
-    out = folder_out(args.out, path.with_name(f"{path.stem}_report"))
+    out = folder_out(args.out, path.with_name(f"{path.stem}_report"),
+                     writes={"summary.md": b"# Report: "})
     try:
         links = write_report(path, out)
     except (OSError, KeyError) as e:

@@ -409,7 +409,9 @@ def study_report_command(args) -> int:
         print(f"railquake: error: {folder}: a folder but not a sweep folder (no {MANIFEST}"
               "); give a results file or a `railquake sweep` folder", file=sys.stderr)
         return 2
-    out = folder_out(args.out, folder / "report")  # master.outpath
+    out = folder_out(args.out, folder / "report",  # master.outpath
+                     writes={"study.md": b"# Study report: ", "study_dvf.csv": b"channel,",
+                             "study_stats.csv": b"channel,"})
     try:
         res = write_study_report(folder, out)
     except (ReportError, ParameterError) as e:

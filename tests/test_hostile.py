@@ -146,6 +146,25 @@ def test_a_file_the_command_did_not_write_is_not_replaced(tmp_path, capsys, comm
     assert out.read_bytes() == before
 
 
+@pytest.mark.parametrize("command, name", [("report", "summary.md"), ("compare", "compare.md"),
+                                           ("compare", "compare.csv")])
+def test_a_users_file_in_an_out_folder_is_not_replaced(tmp_path, capsys, results, command,
+                                                       name):
+    """A folder command does not write over a file of the user's with the
+    generic name of one of its own (one line naming --out and the file,
+    exit 2, kept); into a folder of its own it writes again."""
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / name).write_text("my notes\n")
+    rc, err = cli(capsys, *_argv(command, results), f"--out={folder}")
+    assert rc == 2 and "--out" in one_line(err) and name in one_line(err), err
+    assert (folder / name).read_text() == "my notes\n"
+    ours = tmp_path / "ours"
+    for _ in range(2):
+        rc, err = cli(capsys, *_argv(command, results), f"--out={ours}")
+        assert rc == 0, err
+
+
 def test_a_results_file_or_ssp_archive_is_replaceable(tmp_path, results):
     """What run and ssd write, they may replace (a rerun into one file)."""
     from railquake.master import results as results_mod
