@@ -2,13 +2,16 @@
 
 Exit codes (master.errors, one table for every command): 0 success, 1 a
 failure (divergence, a unit that failed), 2 bad input (scenario key, option,
-file, --out), 130 interrupted; every failure is one line on stderr.
+file, --out), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM); every
+failure is one line on stderr.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from . import errors
@@ -102,6 +105,11 @@ def _dask_option(parser) -> None:
 def main(argv=None) -> int:
     """Every command's exceptions become one line and an exit code here
     (master.errors); ``run`` and ``sweep`` add what they left behind."""
+    # SIGTERM (kill, a batch system's time limit) as Ctrl-C: the run keeps
+    # its finished batches and says so, instead of dying mid-write
+    # (a handler can be set in the main thread only)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, errors.on_sigterm) if main_thread else None
     try:
         code = _dispatch(_parser().parse_args(argv))
         sys.stdout.flush()  # a closed stdout shows here, not after the exit code
@@ -110,6 +118,9 @@ def main(argv=None) -> int:
         return e.code if isinstance(e.code, int) else 0
     except BaseException as e:  # noqa: BLE001 - the one place that maps them
         return errors.handle(e)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
 
 
 # A command's module is imported when that command runs (the imports in the

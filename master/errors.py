@@ -14,6 +14,8 @@ scenario keys) and InputError (files,         a file or an ``--out`` that cannot
 options; OutputError, ResumeError,            used; the line names it
 ReportError are InputErrors)
 KeyboardInterrupt                       130   interrupted (Ctrl-C, SIGINT)
+Terminated (a KeyboardInterrupt)        143   terminated (SIGTERM: ``kill``, a batch
+                                              system's time limit); as Ctrl-C
 any other exception                     1     a failure: divergence, a unit that
                                               failed, a damaged file, ...
 ======================================  ====  =====================================
@@ -30,7 +32,17 @@ import sys
 
 from railquake.models.parameters import ParameterError
 
-OK, FAILURE, BAD_INPUT, INTERRUPTED = 0, 1, 2, 130
+OK, FAILURE, BAD_INPUT, INTERRUPTED, TERMINATED = 0, 1, 2, 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be (on_sigterm),
+    so that a killed command stops as cleanly as an interrupted one."""
+
+
+def on_sigterm(*_) -> None:
+    """The SIGTERM handler of master.cli.main."""
+    raise Terminated
 
 
 class InputError(ValueError):
@@ -42,6 +54,8 @@ def exit_code(exc: BaseException) -> int:
     """The exit code of an exception (the table above)."""
     if isinstance(exc, (ParameterError, InputError)):
         return BAD_INPUT
+    if isinstance(exc, Terminated):
+        return TERMINATED
     if isinstance(exc, KeyboardInterrupt):
         return INTERRUPTED
     if isinstance(exc, BrokenPipeError) and stdout_closed():
@@ -69,8 +83,8 @@ def handle(exc: BaseException, after: str = "") -> int:
         return OK
     if code == FAILURE and os.environ.get("RAILQUAKE_TRACEBACK"):
         raise exc
-    if code == INTERRUPTED:
-        line = "interrupted"
+    if code in (INTERRUPTED, TERMINATED):
+        line = "interrupted" if code == INTERRUPTED else "terminated"
     else:
         line = f"error: {message(exc)}"
     if after and code != BAD_INPUT:

@@ -29,6 +29,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Iterator
 
 from .batch import BatchJob, make_engine, run_batch, run_job
+from .errors import Terminated
 
 
 class Executor:
@@ -56,14 +57,14 @@ class InProcess(Executor):
     def map(self, jobs):
         stop = []
 
-        def on_sigint(*_):
-            stop.append(True)
+        def on_signal(signum, _frame):
+            stop.append(signum)
 
         def check(*_):
-            if stop:
-                raise KeyboardInterrupt
+            if stop:  # at a step: never inside a unit's FMI call
+                raise Terminated if stop[0] == signal.SIGTERM else KeyboardInterrupt
 
-        old = signal.signal(signal.SIGINT, on_sigint)
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             engine = None
             for job in jobs:
@@ -72,7 +73,8 @@ class InProcess(Executor):
                     engine = make_engine(job.engine, job.params)
                 yield job, run_batch(engine, job, progress=check)
         finally:
-            signal.signal(signal.SIGINT, old)
+            for s, handler in old.items():
+                signal.signal(s, handler)
 
 
 def _init_worker() -> None:

@@ -327,7 +327,7 @@ def start(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> 
 
 def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> int:
     """``railquake run``: exit 0 done, 1 the run failed, 2 bad input, 130
-    interrupted; every failure is one line on stderr (master.errors), with
+    interrupted, 143 terminated; every failure is one line on stderr (master.errors), with
     what the run left behind.  ``sc``, ``plan``: the scenario, attached, and
     its plan, checked by master.preflight.validate as ``check`` does (the
     cli's; made here when not given)."""

@@ -353,6 +353,7 @@ def test_exit_code_table():
               ReportError("f")):
         assert errors.exit_code(e) == errors.BAD_INPUT
     assert errors.exit_code(KeyboardInterrupt()) == errors.INTERRUPTED
+    assert errors.exit_code(errors.Terminated()) == errors.TERMINATED == 143
     for e in (RuntimeError("x"), FloatingPointError("d"), OSError(5, "EIO"), KeyError("k")):
         assert errors.exit_code(e) == errors.FAILURE
     assert errors.message(KeyError("k")) == "KeyError: 'k'"

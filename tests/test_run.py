@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from railquake.master import results as results_mod
-from railquake.master.results import ResumeError, partial_path
+from railquake.master.results import ResumeError, lock_holder, partial_path
 from railquake.master.run import execute
 from railquake.master.scenario import Scenario, to_toml
 from test_trust import small
@@ -153,6 +153,38 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     assert done.returncode == 0, done.stderr
     with h5py.File(out, "r") as f:
         assert f.attrs["complete"]
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigterm_stops_a_run_as_ctrl_c_does(tmp_path, workers):
+    """SIGTERM (kill, a batch system's time limit) after the first batch, in
+    this process (one worker: at a step, never inside a unit's call) and
+    with a pool: exit code 143, one line with the --resume hint, the
+    partial file valid with complete = false, no lock held."""
+    toml = tmp_path / "small.toml"
+    toml.write_text(scenario({("run", "lanes"): 10}).text)
+    out = tmp_path / "term.h5"
+    cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
+           "--method", "pem", "--workers", workers, "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:  # the first finished batch
+        time.sleep(0.5)
+        try:
+            with h5py.File(partial_path(out), "r", locking=False) as f:
+                if f["raw/done"][:].any():
+                    break
+        except (OSError, KeyError):
+            pass
+    assert proc.poll() is None, "the run ended before the first batch was seen"
+    proc.terminate()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    line = err.strip()
+    assert len(line.splitlines()) == 1 and "terminated" in line and "--resume" in line, err
+    with h5py.File(partial_path(out), "r") as f:
+        assert not f.attrs["complete"]
+    assert not out.exists() and lock_holder(out) is None
 
 
 @pytest.mark.parametrize("text,key", [("[bridge]\nn_spanz = 3\n", "bridge.n_spanz"),
