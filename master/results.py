@@ -433,6 +433,49 @@ class ResultsFile:
     def close(self) -> None:
         self.f.close()
 
+    def bytes_to_come(self) -> int:
+        """What the run will still write: the raw datasets' full size less
+        what is stored of them already (a resumed file has its finished
+        batches), and finalize's statistics: per channel a PSD map (f4, the
+        report's frequencies by the output instants) per PEM source and their
+        total, and a few series (f8) per instant; 5 % and 1 MB on top."""
+        plan, sizes = self.plan, []
+
+        def visit(_name, obj):
+            if isinstance(obj, h5py.Dataset):
+                sizes.append(max(0, obj.size * obj.dtype.itemsize - obj.id.get_storage_size()))
+
+        self.f["raw"].visititems(visit)
+        n_ch, n_t = len(plan.names), len(plan.time)
+        labels = len(plan.pem_bins) if plan.n_pairs else 0
+        maps = (labels + 1) * len(plan.freq_hz) * 4 if labels else 0
+        final = n_ch * n_t * (maps + (labels + 16) * 8)
+        return int(1.05 * (sum(sizes) + final)) + 2**20
+
+    def check_space(self) -> None:
+        """Refuse, before any batch runs, a file system without room for the
+        results (a run that fills the disk fails at its end, after the work,
+        and HDF5 does not recover from a failed write)."""
+        need = self.bytes_to_come()
+        free = shutil.disk_usage(self.path.parent).free
+        if free < need:
+            out = self.path.with_name(self.path.name.removesuffix(".partial"))
+            raise OutputError(f"--out {out}: its file system has {free / 2**20:.0f} MB free, "
+                              f"the results need about {need / 2**20:.0f} MB; free some space "
+                              "or choose another --out")
+
+    def close_failed(self) -> None:
+        """Close after a failure, which may be the file's own (the disk full):
+        a close whose flush fails leaves HDF5 holding the file, and its close
+        at the interpreter's exit then crashes the process, so it is tried
+        again here; what the file keeps is what its done flags say."""
+        for _ in range(3):
+            try:
+                self.f.close()
+                return
+            except Exception:  # noqa: BLE001 - HDF5's errors on a failed flush vary
+                continue
+
 
 def _put(group, name: str, data) -> None:
     if name in group:

@@ -208,11 +208,12 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     with OutputLock(out):
         key = run_key(sc.text, method, engine)
         part = resume_source(out, key) if resume else None  # refused before any build
-        if on_start:  # every check passed (run_command's trial and plan line)
-            on_start()
-        prepare_engine(engine, p, log=errors.say if progress else None)
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
+            rf.check_space()  # before any work (OutputError: exit code 2)
+            if on_start:  # every check passed (run_command's trial and plan line)
+                on_start()
+            prepare_engine(engine, p, log=errors.say if progress else None)
             todo = rf.pending()
             if todo:
                 with (nullcontext(executor) if executor
@@ -220,10 +221,13 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
                     _run_jobs(rf, plan.jobs(todo, engine), runner, progress)
             rf.finalize()
         except BaseException:
-            keep = rf.done_count() > 0
-            rf.close()
+            try:
+                keep = rf.done_count() > 0
+            except OSError:  # the file unreadable (a failed write): as if none were done
+                keep = False
+            rf.close_failed()
             if not keep:
-                rf.path.unlink()
+                rf.path.unlink(missing_ok=True)
             raise
         rf.close()
         os.replace(rf.path, out)

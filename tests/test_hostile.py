@@ -165,6 +165,29 @@ def test_a_users_file_in_an_out_folder_is_not_replaced(tmp_path, capsys, results
         assert rc == 0, err
 
 
+def test_a_disk_without_room_is_refused_before_any_work(tmp_path, capsys, monkeypatch,
+                                                         results):
+    """A file system with less room than the results need: one line naming
+    --out and both sizes, exit 2, before any batch; the file there kept and
+    no partial file left (a disk that fills mid-run fails at its end, after
+    the work, and HDF5 does not recover from a failed write)."""
+    import shutil as shutil_mod
+
+    from railquake.master import results as results_mod
+
+    out = tmp_path / "r.h5"
+    out.write_bytes(results.read_bytes())
+    free = shutil_mod.disk_usage(tmp_path)._replace(free=10 * 2**20)
+    monkeypatch.setattr(results_mod.shutil, "disk_usage", lambda _p: free)
+    monkeypatch.setattr(run, "prepare_engine", lambda *a, **k: pytest.fail("work started"))
+    rc, err = cli(capsys, "run", QUICK, "--engine", "monolithic", "--method", "pem",
+                  f"--out={out}")
+    line = one_line(err)
+    assert rc == 2 and "--out" in line and "10 MB free" in line and "need about" in line, err
+    assert out.read_bytes() == results.read_bytes()
+    assert not (tmp_path / "r.h5.partial").exists()
+
+
 def test_a_results_file_or_ssp_archive_is_replaceable(tmp_path, results):
     """What run and ssd write, they may replace (a rerun into one file)."""
     from railquake.master import results as results_mod
