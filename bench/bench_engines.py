@@ -548,7 +548,10 @@ def part_step_split(sizes=(41, 449), steps=100, warm=20):
         setattr(cls, name, timed(name if by_unit else f"{cls.__name__}.{name}",
                                  cls.__dict__[name], by_unit))
 
-    def group(self, indices, compute):  # the units' output groups, by name
+    # the units' output groups, by name (a wrapped group is not found by
+    # VectorSlave.compute_group, which only the Jacobi ordering's predicted
+    # motion calls: the default Gauss-Seidel's steps are measured as they run)
+    def group(self, indices, compute):
         return group.orig(self, indices,
                           timed(f"output {type(self).__name__}.{compute.__name__}", compute))
 

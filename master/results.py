@@ -466,9 +466,11 @@ class ResultsFile:
 
     def close_failed(self) -> None:
         """Close after a failure, which may be the file's own (the disk full):
-        a close whose flush fails leaves HDF5 holding the file, and its close
-        at the interpreter's exit then crashes the process, so it is tried
-        again here; what the file keeps is what its done flags say."""
+        a close whose flush fails raises, so it is tried again, and the
+        caller goes on to remove a partial file without finished batches and
+        to print its one line.  (After such a write HDF5 may still crash the
+        process at its exit, measured on a full tmpfs: check_space before the
+        run is the guard.)"""
         for _ in range(3):
             try:
                 self.f.close()

@@ -191,8 +191,9 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
             resume: bool = False, progress: bool = True, dask=None,
             executor: Executor | None = None, on_start=None,
             plan: Plan | None = None) -> Path:
-    """Run a scenario into ``out``: everything is checked before anything is
-    written; the run writes ``<out>.partial`` and replaces ``out`` with it
+    """Run a scenario into ``out``: everything is checked before any work
+    (the room for the results too, once the partial file is made); the run
+    writes ``<out>.partial`` and replaces ``out`` with it
     only once it is complete (results.partial_path); a failure before the
     first batch leaves no partial file.  The batches go to ``executor``
     (kept open: a sweep's), else to one made for this run from ``workers``
@@ -331,8 +332,8 @@ def start(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> 
 
 def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> int:
     """``railquake run``: exit 0 done, 1 the run failed, 2 bad input, 130
-    interrupted, 143 terminated; every failure is one line on stderr (master.errors), with
-    what the run left behind.  ``sc``, ``plan``: the scenario, attached, and
+    interrupted, 143 terminated; every failure is one line on stderr
+    (master.errors), with what the run left behind.  ``sc``, ``plan``: the scenario, attached, and
     its plan, checked by master.preflight.validate as ``check`` does (the
     cli's; made here when not given)."""
     if args.workers < 0:
