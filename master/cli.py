@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing.util
+import os
 import signal
 import sys
 import threading
@@ -100,6 +102,23 @@ def _dask_option(parser) -> None:
     parser.add_argument("--dask", metavar="ADDRESS",
                         help="run the batches on the Dask scheduler at ADDRESS "
                              "(tcp://host:8786; docs/distributed.md)")
+
+
+def entry() -> None:
+    """The ``railquake`` command's process: main's exit code.  After an
+    HDF5 file whose close failed (a disk that filled mid-run) the process
+    ends without Python's final clean-up, in which HDF5 would crash freeing
+    that file's objects (master.results.left_unclean)."""
+    code = main()
+    results = sys.modules.get("railquake.master.results")  # (imported by run only)
+    if results is not None and results.left_unclean():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        # the pool's queues and semaphores released first (else the resource
+        # tracker warns of them on stderr after the one line)
+        getattr(multiprocessing.util, "_exit_function", lambda: None)()
+        os._exit(code)
+    sys.exit(code)
 
 
 def main(argv=None) -> int:

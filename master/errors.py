@@ -26,6 +26,7 @@ is not one of ours or a plain FloatingPointError, RuntimeError, ValueError);
 """
 from __future__ import annotations
 
+import errno
 import os
 import select
 import sys
@@ -65,6 +66,8 @@ def exit_code(exc: BaseException) -> int:
 
 def message(exc: BaseException) -> str:
     """The exception as one line."""
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:  # (HDF5's text: lines long)
+        return "no space left on the device (the file system is full)"
     text = str(exc).strip()
     line = text.splitlines()[0] if text else type(exc).__name__
     known = (ParameterError, InputError, FloatingPointError, RuntimeError, ValueError)

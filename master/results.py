@@ -468,15 +468,26 @@ class ResultsFile:
         """Close after a failure, which may be the file's own (the disk full):
         a close whose flush fails raises, so it is tried again, and the
         caller goes on to remove a partial file without finished batches and
-        to print its one line.  (After such a write HDF5 may still crash the
-        process at its exit, measured on a full tmpfs: check_space before the
-        run is the guard.)"""
-        for _ in range(3):
+        to print its one line (the file is remembered: _UNCLEAN)."""
+        for attempt in range(3):
             try:
                 self.f.close()
                 return
             except Exception:  # noqa: BLE001 - HDF5's errors on a failed flush vary
-                continue
+                if attempt == 0:
+                    _UNCLEAN.append(self.path)
+
+
+# Files whose close failed in this process (close_failed): freeing their
+# objects crashes HDF5, so master.cli.entry ends such a process without
+# Python's final clean-up (measured: a segmentation fault after the one
+# line, on a tmpfs filled mid-run).
+_UNCLEAN: list = []
+
+
+def left_unclean() -> bool:
+    """Whether an HDF5 file's close failed in this process."""
+    return bool(_UNCLEAN)
 
 
 def _put(group, name: str, data) -> None:

@@ -188,6 +188,45 @@ def test_a_disk_without_room_is_refused_before_any_work(tmp_path, capsys, monkey
     assert not (tmp_path / "r.h5.partial").exists()
 
 
+def test_a_failed_close_is_retried_and_the_process_ends_without_freeing_it(monkeypatch):
+    """A results file whose close fails (its flush on a full disk) is closed
+    again and remembered; the command's process then ends at once with its
+    exit code (HDF5 crashed freeing that file's objects at the exit: a
+    segmentation fault after the one line, measured on a full tmpfs)."""
+    from railquake.master import cli as cli_mod
+    from railquake.master import results as results_mod
+
+    monkeypatch.setattr(results_mod, "_UNCLEAN", [])
+    calls = []
+
+    class Failing:
+        def close(self):
+            calls.append(1)
+            if len(calls) == 1:
+                raise OSError(28, "No space left on device")
+
+    rf = results_mod.ResultsFile.__new__(results_mod.ResultsFile)
+    rf.f, rf.path = Failing(), Path("r.h5.partial")
+    rf.close_failed()
+    assert calls == [1, 1] and results_mod.left_unclean()
+
+    class Ended(Exception):
+        pass
+
+    def ended(code):
+        raise Ended(code)
+
+    monkeypatch.setattr(cli_mod, "main", lambda: 1)
+    monkeypatch.setattr(cli_mod.os, "_exit", ended)
+    with pytest.raises(Ended) as e:
+        cli_mod.entry()
+    assert e.value.args == (1,)
+    monkeypatch.setattr(results_mod, "_UNCLEAN", [])
+    with pytest.raises(SystemExit) as e:  # a clean process ends as usual
+        cli_mod.entry()
+    assert e.value.code == 1
+
+
 def test_a_results_file_or_ssp_archive_is_replaceable(tmp_path, results):
     """What run and ssd write, they may replace (a rerun into one file)."""
     from railquake.master import results as results_mod
@@ -377,6 +416,8 @@ def test_exit_code_table():
         assert errors.exit_code(e) == errors.BAD_INPUT
     assert errors.exit_code(KeyboardInterrupt()) == errors.INTERRUPTED
     assert errors.exit_code(errors.Terminated()) == errors.TERMINATED == 143
+    assert errors.message(OSError(28, "Can't write\n(HDF5's lines)")) == \
+        "no space left on the device (the file system is full)"
     for e in (RuntimeError("x"), FloatingPointError("d"), OSError(5, "EIO"), KeyError("k")):
         assert errors.exit_code(e) == errors.FAILURE
     assert errors.message(KeyError("k")) == "KeyError: 'k'"
