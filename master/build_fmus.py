@@ -4,6 +4,7 @@ coupled system as one FMU (``--system``, master.system_fmu)."""
 from __future__ import annotations
 
 import shutil
+import zipfile
 
 from railquake.fmus.build import fmu_layer
 from railquake.models.parameters import resolve
@@ -12,7 +13,7 @@ from . import errors
 from .errors import InputError
 from .outpath import folder_out
 from .scenario import Scenario, load
-from .ssp import write_ssp
+from .ssp import not_ssp, write_ssp
 from .system_fmu import system_command
 from .user_vehicle import KEY, attached, fmu_path, unit_paths
 
@@ -36,6 +37,7 @@ def build_command(args) -> int:
     p = sc.params
     paths = unit_paths(p, args.lanes, None, log=errors.say)
     out = args.out
+    _not_a_users(out, [path.name for path in paths.values()], f"{sc.name}.ssp")
     for kind, path in paths.items():
         dest = out / path.name
         part = dest.with_name(dest.name + ".part")
@@ -46,3 +48,18 @@ def build_command(args) -> int:
     ssp = write_ssp(sc, out / f"{sc.name}.ssp")
     print(f"{'ssp':10s} {ssp}")
     return 0
+
+
+def _not_a_users(out, fmus: list, ssp: str) -> None:
+    """Before anything is copied: an FMU or SSP name in ``out`` that holds a
+    file of another kind (a user's, not a zip archive of ours) is refused,
+    one line, and kept."""
+    for name in fmus:
+        dest = out / name
+        if dest.exists() and not zipfile.is_zipfile(dest):
+            raise InputError(f"--out {out} holds a {name} that is not an FMU; it is left as "
+                             "it is: give another folder, or move the file")
+    reason = not_ssp(out / ssp) if (out / ssp).exists() else None
+    if reason is not None:
+        raise InputError(f"--out {out} holds a {ssp} that is {reason}; it is left as it is: "
+                         "give another folder, or move the file")

@@ -9,7 +9,8 @@
   ``--out`` must be a folder or a path that does not exist yet; a file there
   with the name of one the command writes with a generic name
   (``summary.md``, ``compare.csv``, ...) is replaced only if it begins as
-  the command's own does, so that a folder of the user's keeps its notes.
+  the command's own does, so that a folder of the user's keeps its notes
+  (``build-fmus`` checks its FMU and SSP names likewise, master.build_fmus).
 
 Either way its folder must exist or be creatable, and be writable.  Anything
 else (a FIFO, a device, a socket, a symlink to one of them or to nothing, a

@@ -334,6 +334,10 @@ def system_command(args) -> int:
     if args.lanes < 1:
         raise ParameterError(f"--lanes must be at least 1 (got {args.lanes})")
     sc = user_vehicle.attached(load(args.scenario))  # a user's vehicle FMU found, checked
+    dest = system_fmu_path(args.out, sc.name)
+    if dest.exists() and not zipfile.is_zipfile(dest):  # a user's file of that name: kept
+        raise errors.InputError(f"--out {args.out} holds a {dest.name} that is not an FMU; "
+                                "it is left as it is: give another folder, or move the file")
     path = build_system_fmu(sc, args.lanes, args.out, log=errors.say)
     print(f"system     {path} ({args.lanes} lane{'s' if args.lanes > 1 else ''}, "
           f"{sc.name}; docs/ssp.md)")

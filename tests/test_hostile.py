@@ -165,6 +165,31 @@ def test_a_users_file_in_an_out_folder_is_not_replaced(tmp_path, capsys, results
         assert rc == 0, err
 
 
+def test_build_fmus_keeps_a_users_file_of_an_fmu_or_ssp_name(tmp_path, capsys):
+    """build-fmus writes over <Unit>.fmu, <scenario>.ssp and the system FMU
+    only if they are zip archives (what it wrote before); a user's file of
+    such a name is one line naming it, exit 2, and kept."""
+    from railquake.master.build_fmus import _not_a_users
+
+    mine = tmp_path / "quick_system.fmu"
+    mine.write_text("mine\n")
+    rc, err = cli(capsys, "build-fmus", "--system", "--scenario", QUICK, f"--out={tmp_path}")
+    assert rc == 2 and "quick_system.fmu" in one_line(err), err
+    assert mine.read_text() == "mine\n"
+    (tmp_path / "TrainVehicle.fmu").write_text("mine\n")
+    with pytest.raises(InputError, match="TrainVehicle.fmu"):
+        _not_a_users(tmp_path, ["TrainVehicle.fmu"], "quick.ssp")
+    (tmp_path / "quick.ssp").write_text("mine\n")
+    with pytest.raises(InputError, match="quick.ssp"):
+        _not_a_users(tmp_path, [], "quick.ssp")
+    for name in ("TrainVehicle.fmu", "quick.ssp"):  # ours (zip archives): replaced
+        (tmp_path / name).unlink()
+        with zipfile.ZipFile(tmp_path / name, "w") as z:
+            z.writestr("SystemStructure.ssd" if name.endswith(".ssp") else "modelDescription.xml",
+                       "<x/>")
+    _not_a_users(tmp_path, ["TrainVehicle.fmu"], "quick.ssp")
+
+
 def test_a_disk_without_room_is_refused_before_any_work(tmp_path, capsys, monkeypatch,
                                                          results):
     """A file system with less room than the results need: one line naming
