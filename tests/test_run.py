@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -17,7 +16,7 @@ from railquake.master import results as results_mod
 from railquake.master.results import ResumeError, lock_holder, partial_path
 from railquake.master.run import execute
 from railquake.master.scenario import Scenario, to_toml
-from test_trust import small
+from test_trust import small, wait_for_first_batch
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -133,15 +132,7 @@ def test_ctrl_c_through_the_cli_leaves_a_valid_file_and_resume_completes(tmp_pat
     # installs no KeyboardInterrupt handler
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:  # the first finished batch
-        time.sleep(0.5)
-        try:
-            with h5py.File(partial_path(out), "r", locking=False) as f:
-                if f["raw/done"][:].any():
-                    break
-        except (OSError, KeyError):
-            pass
+    wait_for_first_batch(proc, out, 300)
     assert proc.poll() is None, "the run ended before the first batch was seen"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -167,15 +158,7 @@ def test_sigterm_stops_a_run_as_ctrl_c_does(tmp_path, workers):
     cmd = [sys.executable, "-m", "railquake.master", "run", str(toml), "--engine", "monolithic",
            "--method", "pem", "--workers", workers, "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:  # the first finished batch
-        time.sleep(0.5)
-        try:
-            with h5py.File(partial_path(out), "r", locking=False) as f:
-                if f["raw/done"][:].any():
-                    break
-        except (OSError, KeyError):
-            pass
+    wait_for_first_batch(proc, out, 300)
     assert proc.poll() is None, "the run ended before the first batch was seen"
     proc.terminate()
     _, err = proc.communicate(timeout=120)

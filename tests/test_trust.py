@@ -258,6 +258,20 @@ def test_two_builders_of_one_unit_build_it_once(tmp_path, monkeypatch):
     assert build.check_fmu(paths[0]) is None
 
 
+def wait_for_first_batch(proc, out, timeout: float) -> None:
+    """Poll the partial file of a `railquake run` child writing ``out`` until
+    a batch of it is finished, the child ends, or ``timeout`` seconds pass."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+        try:
+            with h5py.File(partial_path(out), "r", locking=False) as f:
+                if f["raw/done"][:].any():
+                    return
+        except (OSError, KeyError):
+            pass
+
+
 # ------------------------------------------------------------------ cosim
 def test_cosim_coarse_step_and_ctrl_c_with_one_worker(tmp_path):
     """cosim.step = 0.01 s with output_every = 10 runs (the output instants
@@ -277,15 +291,7 @@ def test_cosim_coarse_step_and_ctrl_c_with_one_worker(tmp_path):
     # installs no KeyboardInterrupt handler
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    deadline = time.time() + 600
-    while time.time() < deadline and proc.poll() is None:
-        time.sleep(0.5)
-        try:
-            with h5py.File(partial_path(out), "r", locking=False) as f:
-                if f["raw/done"][:].any():
-                    break
-        except (OSError, KeyError):
-            pass
+    wait_for_first_batch(proc, out, 600)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
