@@ -4,17 +4,16 @@ coupled system as one FMU (``--system``, master.system_fmu)."""
 from __future__ import annotations
 
 import shutil
-import zipfile
 
 from railquake.fmus.build import fmu_layer
 from railquake.models.parameters import resolve
 
 from . import errors
 from .errors import InputError
-from .outpath import folder_out
+from .outpath import folder_out, keep_users_file
 from .scenario import Scenario, load
 from .ssp import not_ssp, write_ssp
-from .system_fmu import system_command
+from .system_fmu import not_fmu, system_command
 from .user_vehicle import KEY, attached, fmu_path, unit_paths
 
 
@@ -53,13 +52,7 @@ def build_command(args) -> int:
 def _not_a_users(out, fmus: list, ssp: str) -> None:
     """Before anything is copied: an FMU or SSP name in ``out`` that holds a
     file of another kind (a user's, not a zip archive of ours) is refused,
-    one line, and kept."""
+    one line, and kept (master.outpath.keep_users_file)."""
     for name in fmus:
-        dest = out / name
-        if dest.exists() and not zipfile.is_zipfile(dest):
-            raise InputError(f"--out {out} holds a {name} that is not an FMU; it is left as "
-                             "it is: give another folder, or move the file")
-    reason = not_ssp(out / ssp) if (out / ssp).exists() else None
-    if reason is not None:
-        raise InputError(f"--out {out} holds a {ssp} that is {reason}; it is left as it is: "
-                         "give another folder, or move the file")
+        keep_users_file(out, name, not_fmu)
+    keep_users_file(out, ssp, lambda f: None if (r := not_ssp(f)) is None else f"that is {r}")

@@ -10,7 +10,7 @@
   with the name of one the command writes with a generic name
   (``summary.md``, ``compare.csv``, ...) is replaced only if it begins as
   the command's own does, so that a folder of the user's keeps its notes
-  (``build-fmus`` checks its FMU and SSP names likewise, master.build_fmus).
+  (``build-fmus`` checks its FMU and SSP names likewise: keep_users_file).
 
 Either way its folder must exist or be creatable, and be writable.  Anything
 else (a FIFO, a device, a socket, a symlink to one of them or to nothing, a
@@ -108,21 +108,36 @@ def file_out(value, default, siblings=(), replaces=None) -> Path:
     return path
 
 
-def _not_theirs(folder: Path, writes: dict) -> None:
-    """Refuse a folder holding a file the command would write over that it
-    did not write (its first bytes are not the command's)."""
-    for name, head in writes.items():
-        f = folder / name
-        if not os.path.lexists(f):
-            continue
+def keep_users_file(folder: Path, name: str, why_not) -> None:
+    """Refuse a folder ``--out`` holding a file ``name`` that the command
+    would write over and did not write: ``why_not(path)`` is None for one of
+    its own, else what the file is instead (one line; the file is kept)."""
+    f = folder / name
+    if not os.path.lexists(f):
+        return
+    reason = why_not(f)
+    if reason is not None:
+        raise InputError(f"--out {folder} holds a {name} {reason}; it is left as it is: "
+                         "give another folder, or move the file")
+
+
+def _begins_with(head: bytes):
+    """why_not for keep_users_file: a file of the command's begins with ``head``."""
+    def why_not(f: Path) -> str | None:
         try:
             with open(f, "rb") as fh:
                 ours = fh.read(len(head)) == head
         except OSError:
             ours = False
-        if not ours:
-            raise InputError(f"--out {folder} holds a {name} this command did not write; "
-                             "it is left as it is: give another folder, or move the file")
+        return None if ours else "this command did not write"
+    return why_not
+
+
+def _not_theirs(folder: Path, writes: dict) -> None:
+    """Refuse a folder holding a file the command would write over that it
+    did not write (its first bytes are not the command's)."""
+    for name, head in writes.items():
+        keep_users_file(folder, name, _begins_with(head))
 
 
 def folder_out(value, default, make: bool = True, writes=None) -> Path:

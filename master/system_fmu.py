@@ -75,6 +75,7 @@ from railquake.models.parameters import ParameterError
 from . import errors, ssp, user_vehicle
 from .cosim import enter_initialization, link, static_state
 from .fmu_unit import FmuUnit
+from .outpath import keep_users_file
 from .scenario import load
 
 FMU_DIR = None  # the FMU cache of fmus.build
@@ -325,6 +326,12 @@ def _repack(built: Path, out: Path) -> None:
                 dst.writestr(info, src.read(info), compress_type=zipfile.ZIP_DEFLATED)
 
 
+def not_fmu(path: Path) -> str | None:
+    """None for a zip archive (an FMU this project wrote may be replaced),
+    else what the file is (master.outpath.keep_users_file)."""
+    return None if zipfile.is_zipfile(path) else "that is not an FMU"
+
+
 def system_command(args) -> int:
     """``railquake build-fmus --system``: the three units into the cache
     (build/fmus), the system FMU into ``--out``; a bad option is one line
@@ -334,10 +341,7 @@ def system_command(args) -> int:
     if args.lanes < 1:
         raise ParameterError(f"--lanes must be at least 1 (got {args.lanes})")
     sc = user_vehicle.attached(load(args.scenario))  # a user's vehicle FMU found, checked
-    dest = system_fmu_path(args.out, sc.name)
-    if dest.exists() and not zipfile.is_zipfile(dest):  # a user's file of that name: kept
-        raise errors.InputError(f"--out {args.out} holds a {dest.name} that is not an FMU; "
-                                "it is left as it is: give another folder, or move the file")
+    keep_users_file(args.out, system_fmu_path(args.out, sc.name).name, not_fmu)
     path = build_system_fmu(sc, args.lanes, args.out, log=errors.say)
     print(f"system     {path} ({args.lanes} lane{'s' if args.lanes > 1 else ''}, "
           f"{sc.name}; docs/ssp.md)")
