@@ -74,7 +74,7 @@ sys.path.insert(0, str(ROOT))
 import railquake.master  # noqa: E402,F401  (one BLAS thread)
 from railquake.fmus import native  # noqa: E402
 from railquake.fmus.build import build_unit, fmu_layer  # noqa: E402
-from railquake.master import cosim, fmu_unit  # noqa: E402
+from railquake.master import cosim, fmu_unit, variable_table  # noqa: E402
 from railquake.master.batch import Batch, lanes_of  # noqa: E402
 from railquake.master.run import execute, prepare_engine  # noqa: E402
 from railquake.master.scenario import Scenario, load, to_toml  # noqa: E402
@@ -235,7 +235,7 @@ def part_quick_one_worker():
 def part_setup(path="scenarios/quick.toml"):
     """The FMU path's set-up outside the steps, in this process (wall): per
     unit file its variable table parsed from the modelDescription against
-    read from the cache (master.fmu_unit.read_variables), then per batch
+    read from the cache (master.variable_table.read_variables), then per batch
     (the first two of the PEM plan) CosimRun's set-up and its parts: the
     units' instantiation (the first in a process declares the variables),
     the links, the initialization."""
@@ -244,9 +244,9 @@ def part_setup(path="scenarios/quick.toml"):
     eng = cosim.CosimEngine(p)
     for kind, f in eng.paths.items():
         t0 = time.perf_counter()
-        n = len(fmu_unit.parse_variables(f)[2])
+        n = len(variable_table.parse_variables(f)[2])
         t1 = time.perf_counter()
-        fmu_unit.read_variables(f)
+        variable_table.read_variables(f)
         t2 = time.perf_counter()
         eng.unit_file(kind)
         report(f"setup {kind} variables", variables=n, parse_s=t1 - t0, cached_s=t2 - t1,

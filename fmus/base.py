@@ -29,6 +29,7 @@ computes anything.
 """
 from __future__ import annotations
 
+import bisect
 import functools
 import io
 import json
@@ -58,6 +59,30 @@ class Var:
         self.name, self.kind, self.causality = name, kind, causality
         self.variability, self.initial, self.unit = variability, initial, unit
         self.start, self.description = start, description
+
+
+class LaneRows:
+    """Real variables declared by ``lane_block`` at references lo, lo + 1,
+    ...: per name a row of ``lanes`` variables, lane fastest, alike but for
+    the name and the row's unit.  Their Vars are made only when the FMU is
+    built (``vars``): a unit of 449 lanes declares some 10^5 of them when it
+    is first instantiated in a process, where a Var each took a second."""
+
+    __slots__ = ("lo", "names", "lanes", "like", "units")
+
+    def __init__(self, lo: int, names, lanes: int, like: Var):
+        self.lo, self.names, self.lanes, self.like = lo, list(names), lanes, like
+        self.units = [like.unit] * len(self.names)  # per row (set_unit)
+
+    def __len__(self) -> int:
+        return len(self.names) * self.lanes
+
+    def vars(self):
+        v = self.like
+        for name, unit in zip(self.names, self.units):
+            for lane in range(self.lanes):
+                yield Var(lane_name(name, lane, self.lanes), v.kind, v.causality,
+                          v.variability, v.initial, unit, v.start, v.description)
 
 
 def _initial(causality, initial):
@@ -138,8 +163,12 @@ class VectorSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self.config = read_config(self.resources)
         self.lanes = int(self.config.get("lanes", 1))
+        # per type its declarations in reference order: a Var, or LaneRows
+        # for many; _count: the references given
         self._decl = {"real": [], "int": [], "str": []}
-        self._index = {}
+        self._count = {"real": 0, "int": 0, "str": 0}
+        self._index = {}  # name -> (type, reference) of the variables declared one by one
+        self._first: list = []  # the first reference of each Real declaration (_entry_at)
         self._r = self._i = None
         self._s: list = []
         self._groups: list = []  # (lo, hi, compute) of output index ranges
@@ -165,18 +194,40 @@ class VectorSlave(Fmi2Slave):
                              description)
 
     def _declare(self, kind, name, causality, variability, initial, unit, start, desc):
-        lst = self._decl[kind]
-        self._index[name] = (kind, len(lst))
-        lst.append(Var(name, kind, causality, variability, _initial(causality, initial), unit,
-                       start, desc))
-        return len(lst) - 1
+        i = self._count[kind]
+        self._index[name] = (kind, i)
+        self._decl[kind].append(Var(name, kind, causality, variability,
+                                    _initial(causality, initial), unit, start, desc))
+        self._count[kind] = i + 1
+        return i
 
     def set_unit(self, indices, unit) -> None:
         """The unit of the Real variables at ``indices`` (any shape), as the
-        modelDescription gives it."""
+        modelDescription gives it: variables declared one by one, or whole
+        rows of a lane block."""
+        idx = np.ravel(indices)
+        while len(idx):
+            entry, lo = self._entry_at(int(idx[0]))
+            if isinstance(entry, Var):
+                entry.unit, idx = unit, idx[1:]
+                continue
+            L, first = entry.lanes, int(idx[0]) - lo
+            rows = min(len(idx), len(entry) - first) // L  # whole rows from idx[0]
+            if first % L or rows == 0 or run_of(idx[:rows * L]) is None:
+                raise ValueError("a unit is set for whole rows of a lane block")
+            entry.units[first // L:first // L + rows] = [unit] * rows
+            idx = idx[rows * L:]
+
+    def _entry_at(self, i: int):
+        """The Real declaration holding reference i, and its first reference."""
         decl = self._decl["real"]
-        for i in np.ravel(indices).tolist():
-            decl[i].unit = unit
+        if len(self._first) != len(decl):  # (declared since: the first references anew)
+            self._first = np.cumsum([0] + [1 if isinstance(e, Var) else len(e)
+                                           for e in decl[:-1]]).tolist()
+        k = bisect.bisect_right(self._first, i) - 1
+        if not 0 <= i < self._count["real"]:
+            raise IndexError(f"no Real variable {i}")
+        return decl[k], self._first[k]
 
     def lane_block(self, names, causality, variability=V.continuous, initial=None, unit=None,
                    start=0.0, description=None) -> np.ndarray:
@@ -184,14 +235,13 @@ class VectorSlave(Fmi2Slave):
         (len(names), lanes), a run.  (As ``real`` for each, in one pass: a
         unit of 449 lanes declares some 10^5 of them when it is first
         instantiated in a process.)"""
-        lst, lanes = self._decl["real"], self.lanes
-        lo = len(lst)
-        initial, start = _initial(causality, initial), float(start)
-        new = [Var(lane_name(n, l, lanes), "real", causality, variability, initial, unit, start,
-                   description) for n in names for l in range(lanes)]
-        self._index.update((v.name, ("real", i)) for i, v in enumerate(new, lo))
-        lst.extend(new)
-        return np.arange(lo, len(lst)).reshape(len(names), lanes)
+        lo = self._count["real"]
+        rows = LaneRows(lo, names, self.lanes, Var(None, "real", causality, variability,
+                                                   _initial(causality, initial), unit,
+                                                   float(start), description))
+        self._decl["real"].append(rows)
+        self._count["real"] = lo + len(rows)
+        return np.arange(lo, lo + len(rows)).reshape(len(rows.names), self.lanes)
 
     def parameters(self, kind: str, p0: dict, text: str, ground: bool = True) -> None:
         """Declare the unit's parameters of the protocol (fmus.protocol:
@@ -243,14 +293,32 @@ class VectorSlave(Fmi2Slave):
 
     def finish_declarations(self) -> None:
         """Allocate the arrays (call at the end of the subclass __init__)."""
-        self._r = np.array([v.start for v in self._decl["real"]], dtype=float)
-        self._i = np.array([v.start for v in self._decl["int"]], dtype=np.int64)
+        self._r = self._column("real", lambda v: v.start, float)
+        self._i = self._column("int", lambda v: v.start, np.int64)
         self._s = [v.start for v in self._decl["str"]]
         self._nr, self._ni = len(self._r), len(self._i)
-        is_ = lambda kind, c: np.array([v.causality == c for v in self._decl[kind]], dtype=bool)
+        is_ = lambda kind, c: self._column(kind, lambda v: v.causality == c, bool)
         self._input_r = is_("real", C.input)
         self._inputs_upto = np.concatenate([[0], np.cumsum(self._input_r)])
         self._param = {k: is_(k, C.parameter) for k in ("real", "int", "str")}
+
+    def _column(self, kind: str, of, dtype) -> np.ndarray:
+        """``of(var)`` of every variable of a type, in reference order (a
+        lane block's from its ``like``)."""
+        parts = [np.full(1 if isinstance(e, Var) else len(e),
+                         of(e if isinstance(e, Var) else e.like), dtype=dtype)
+                 for e in self._decl[kind]]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+
+    def declared(self, kind: str) -> list:
+        """The Vars of a type in reference order, lane blocks' made now."""
+        out = []
+        for e in self._decl[kind]:
+            if isinstance(e, Var):
+                out.append(e)
+            else:
+                out.extend(e.vars())
+        return out
 
     def idx(self, name: str) -> int:
         return self._index[name][1]
@@ -469,8 +537,9 @@ class VectorSlave(Fmi2Slave):
         self.vars = OrderedDict()
         vr = 0
         units = set()
+        declared = {kind: self.declared(kind) for kind in ("real", "int", "str")}
         for kind, cls in (("real", Real), ("int", Integer), ("str", String)):
-            for v in self._decl[kind]:
+            for v in declared[kind]:
                 if v.unit in ("-", ""):
                     v.unit = None  # dimensionless
                 kw = dict(causality=v.causality, variability=v.variability,
@@ -484,7 +553,7 @@ class VectorSlave(Fmi2Slave):
                 if v.unit:
                     units.add(v.unit)
         root = super().to_xml(model_options)
-        unit_of = {v.name: v.unit for v in self._decl["real"] if v.unit}
+        unit_of = {v.name: v.unit for v in declared["real"] if v.unit}
         for sv in root.iter("ScalarVariable"):
             u = unit_of.get(sv.get("name"))
             real = sv.find("Real")
@@ -641,7 +710,7 @@ def _key(k):
 # the same unit take a copy of the result.  One entry per class.
 _DECLARED: dict = {}
 _PER_INSTANCE = ("instance_name", "resources", "visible", "log_queue", "guid")
-_SHARED = ("_decl", "_index")  # read-only once declared, large: not copied
+_SHARED = ("_decl", "_index", "_count")  # read-only once declared, large: not copied
 
 
 def _declared_once(cls, init):

@@ -57,18 +57,23 @@ def lane(name: str, l: int, lanes: int) -> str:
     return name if lanes == 1 else f"{name}[{l}]"
 
 
+def split_lane(name: str, lanes: int) -> tuple:
+    """(the name without its lane index, the lane index): the index None
+    for a name that is not per lane (``lane``'s inverse)."""
+    if lanes == 1 or not name.endswith("]"):
+        return name, (0 if lanes == 1 else None)
+    base, _, index = name.rpartition("[")
+    return base, int(index[:-1])
+
+
 def base_name(name: str, lanes: int) -> str:
     """The name without its lane index."""
-    if lanes == 1 or not name.endswith("]"):
-        return name
-    return name[:name.rindex("[")]
+    return split_lane(name, lanes)[0]
 
 
 def lane_of(name: str, lanes: int) -> int | None:
     """The lane index of a lane-dependent name (None: not per lane)."""
-    if lanes == 1 or not name.endswith("]"):
-        return 0 if lanes == 1 else None
-    return int(name[name.rindex("[") + 1:-1])
+    return split_lane(name, lanes)[1]
 
 
 def source_of(base: str) -> str | None:

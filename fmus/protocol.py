@@ -202,15 +202,23 @@ def exchanged(names, lanes: int, excited: dict, idle) -> list:
 def _lanes_and_sources(names: tuple, lanes: int) -> tuple:
     """Per name its lane (-1: not per lane) and the index of its excitation
     source in ``sources`` (-1: none), and the sources met: parsed once per
-    unit's names (a batch's links have some 10^5), not once per batch."""
+    unit's names (a batch's links have some 10^5), not once per batch; a
+    name's source once per name without its lane (nm.split_lane)."""
     sources: dict = {}
-    lane, source = np.empty(len(names), dtype=np.intp), np.empty(len(names), dtype=np.intp)
-    for i, n in enumerate(names):
-        k = nm.lane_of(n, lanes)
-        lane[i] = -1 if k is None else k
-        src = nm.source_of(nm.base_name(n, lanes))
-        source[i] = -1 if src is None else sources.setdefault(src, len(sources))
-    return lane, source, list(sources)
+    source_at: dict = {}  # base name -> source index
+
+    def source(base: str) -> int:
+        if base not in source_at:
+            src = nm.source_of(base)
+            source_at[base] = -1 if src is None else sources.setdefault(src, len(sources))
+        return source_at[base]
+
+    lane, src = [], []
+    for n in names:
+        base, k = nm.split_lane(n, lanes)
+        lane.append(-1 if k is None else k)
+        src.append(source(base))
+    return np.array(lane, dtype=np.intp), np.array(src, dtype=np.intp), list(sources)
 
 
 def handed_over(calculated, parameters) -> list:

@@ -3,17 +3,12 @@ fmi2GetReal / fmi2SetReal on preallocated arrays, names resolved once."""
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import itertools
 import json
 import os
 import shutil
-import tempfile
 import weakref
-import zipfile
 from dataclasses import dataclass
-from typing import NamedTuple
-from xml.etree.ElementTree import iterparse
 
 import numpy as np
 from fmpy import extract
@@ -25,7 +20,8 @@ from fmpy import calloc, free
 
 from railquake.fmus.base import CONFIG
 from railquake.fmus.native import COMPILED
-from railquake.models.cache_dir import CACHE
+
+from .variable_table import read_variables
 
 _P_VR = ctypes.POINTER(fmi2ValueReference)
 _P_R = ctypes.POINTER(fmi2Real)
@@ -76,116 +72,6 @@ class Block:
                        for i in range(0, len(self.vr), chunk)]
 
 
-class Variable(NamedTuple):
-    """What the master needs of a ScalarVariable (fmpy's attribute names); a
-    tuple, made from a cached row without per-field Python (read_variables)."""
-
-    name: str
-    valueReference: int
-    type: str  # Real, Integer, Boolean, String
-    causality: str
-    start: str | None  # as written in the XML (fmpy gives a string too)
-
-
-_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
-# the variable tables of the FMUs loaded (read_variables), by content
-VARIABLES_CACHE = CACHE / "variables"
-_TABLE_FORMAT = 1
-
-
-def read_variables(path) -> tuple:
-    """(guid, modelIdentifier, [Variable]) of an FMU's modelDescription,
-    parsed once per FMU content: the table is kept in VARIABLES_CACHE under
-    the file's SHA-256 (a structure unit of 449 lanes has 153 904 variables:
-    its 30 MB of XML took 3.4 s to parse in every process that loaded it,
-    the kept table takes 0.9 s to read, idle; docs/performance.md).  A cache
-    entry that cannot be read is parsed anew; one that cannot be written is
-    skipped (a killed writer leaves at most a stray ``*.tmp``)."""
-    digest = _digest(path)
-    cached = _cached_variables(digest)
-    if cached is not None:
-        return cached
-    got = parse_variables(path)
-    _store_variables(digest, got)
-    return got
-
-
-def keep_variables(path) -> None:
-    """Parse and keep an FMU's variable table unless it is kept already: the
-    master before it starts its workers, which would otherwise each parse
-    it side by side after a build."""
-    digest = _digest(path)
-    if not _table_path(digest).is_file():
-        _store_variables(digest, parse_variables(path))
-
-
-def _table_path(digest: str):
-    """Where the variable table of the FMU of this SHA-256 is kept."""
-    return VARIABLES_CACHE / f"{digest}.json"
-
-
-def _digest(path) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
-
-
-def _cached_variables(digest: str) -> tuple | None:
-    try:
-        with open(_table_path(digest)) as f:
-            d = json.load(f)
-        if d["format"] != _TABLE_FORMAT:
-            return None
-        variables = list(map(Variable._make, d["variables"]))
-        if not all(type(v.valueReference) is int for v in variables):
-            return None
-        return d["guid"], d["ident"], variables
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def _store_variables(digest: str, table: tuple) -> None:
-    guid, ident, variables = table
-    doc = {"format": _TABLE_FORMAT, "guid": guid, "ident": ident, "variables": variables}
-    try:
-        VARIABLES_CACHE.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=VARIABLES_CACHE, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(doc, f, separators=(",", ":"))
-            os.replace(tmp, _table_path(digest))  # whole, or not at all
-        except BaseException:
-            os.unlink(tmp)
-            raise
-    except OSError:
-        pass  # a cache that cannot be written: the next process parses again
-
-
-def parse_variables(path) -> tuple:
-    """(guid, modelIdentifier, [Variable]) parsed from an FMU's modelDescription.
-
-    A streaming parse: fmpy's read_model_description builds and validates a
-    full object model, about 3.5 kB per variable (a structure unit with
-    201 lanes has 262 654 variables: 0.9 GB), where the master needs five
-    attributes.  The units' conformance is checked with fmpy's reader in
-    tests/test_fmus.py."""
-    out, guid, ident = [], None, None
-    with zipfile.ZipFile(path) as z, z.open("modelDescription.xml") as f:
-        for event, el in iterparse(f, events=("start", "end")):
-            if event == "start":
-                if el.tag == "fmiModelDescription":
-                    guid = el.get("guid")
-                elif el.tag == "CoSimulation":
-                    ident = el.get("modelIdentifier")
-            elif el.tag == "ScalarVariable":
-                typ = next(c for c in el if c.tag in _TYPES)
-                out.append(Variable(el.get("name"), int(el.get("valueReference")), typ.tag,
-                                    el.get("causality", "local"), typ.get("start")))
-                el.clear()
-    if guid is None or ident is None:
-        raise ValueError(f"{path}: not an FMI 2.0 co-simulation FMU")
-    return guid, ident, out
-
-
 class UnitFile:
     """An FMU file read and extracted once, for instances one after another
     (a worker's batches): the modelDescription of a unit with many lanes
@@ -193,8 +79,9 @@ class UnitFile:
 
     def __init__(self, path):
         self.path = str(path)
+        # a VariableTable: Variables made only where one is asked for
         self.guid, self.ident, self.variables = read_variables(self.path)
-        self.vars = {v.name: v for v in self.variables}
+        self.vars = self.variables.by_name
         self._names: dict = {}
         self.dir = extract(self.path)
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.dir, True)
@@ -206,9 +93,7 @@ class UnitFile:
         them again)."""
         key = (causality, kind)
         if key not in self._names:
-            self._names[key] = [v.name for v in self.variables
-                                if (causality is None or v.causality == causality)
-                                and (kind is None or v.type == kind)]
+            self._names[key] = self.variables.names(causality, kind)
         return list(self._names[key])
 
     def close(self) -> None:
@@ -278,7 +163,7 @@ class FmuUnit:
         """The Block of ``names``; ``val``: its value buffer (float64, one
         per name; default a new one), e.g. another unit's block of the same
         names, so that a link sets the values it read without a copy."""
-        vr = np.array([self.vars[n].valueReference for n in names], dtype=np.uint32)
+        vr = self.file.variables.references(names)
         if val is None:
             val = np.zeros(len(vr))
         elif val.shape != (len(vr),) or val.dtype != np.float64 or not val.flags.c_contiguous:

@@ -31,7 +31,7 @@ from .batch import Batch, BatchJob
 from .dask_pool import DaskCluster
 from .executors import Executor, worker_count
 from .fmu_trial import try_user_fmu
-from .fmu_unit import keep_variables
+from .variable_table import keep_variables
 from .outpath import file_out
 from .results import (REPLACES, OutputError, OutputLock, ResultsFile, check_out,
                       partial_path, resume_source, run_key)

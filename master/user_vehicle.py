@@ -50,7 +50,7 @@ from railquake.models.outline import Outline, outline
 from railquake.models.parameters import ParameterError
 from railquake.models.train import build_train
 
-from .fmu_unit import read_variables
+from .variable_table import read_variables
 from .scenario import Scenario, to_toml
 
 KEY = "cosim.vehicle_fmu"

@@ -22,7 +22,8 @@ import numpy as np
 from railquake.fmus import interface as nm
 from railquake.fmus.protocol import PARAMETERS
 
-from .fmu_unit import FmuUnit, UnitError, UnitFile, Variable
+from .fmu_unit import FmuUnit, UnitError, UnitFile
+from .variable_table import Variable
 
 _P_VR = ctypes.POINTER(ctypes.c_uint)
 _P_R = ctypes.POINTER(ctypes.c_double)

@@ -45,51 +45,66 @@ def test_runs_alone_with_defaults(small_fmus, kind):
 
 @pytest.mark.parametrize("kind", ["vehicle", "structure", "excitation"])
 def test_master_reads_the_variables_fmpy_reads(lane_fmus, kind):
-    """The master's streaming reader (master.fmu_unit.read_variables) gives
-    the names, value references, types and causalities of fmpy's."""
-    from railquake.master.fmu_unit import read_variables
+    """The master's streaming reader (master.variable_table.read_variables)
+    gives the names, value references, types, causalities and starts of
+    fmpy's, read from the cache too, and by name."""
+    from railquake.master.variable_table import read_variables
 
     md = read_model_description(str(lane_fmus[kind]))
     guid, ident, got = read_variables(lane_fmus[kind])
     assert (guid, ident) == (md.guid, md.coSimulation.modelIdentifier)
-    assert [(v.name, v.valueReference, v.type, v.causality, v.start) for v in got] == \
-        [(v.name, v.valueReference, v.type, v.causality, v.start) for v in md.modelVariables]
+    want = [(v.name, v.valueReference, v.type, v.causality, v.start)
+            for v in md.modelVariables]
+    assert [tuple(v) for v in got] == want
+    assert [tuple(v) for v in read_variables(lane_fmus[kind])[2]] == want  # the kept table
+    assert [tuple(got.by_name[w[0]]) for w in want] == want
+    outputs = [w[0] for w in want if w[3] == "output" and w[2] == "Real"]
+    assert got.names("output", "Real") == outputs
+    assert got.references(outputs).tolist() == [w[1] for w in want if w[0] in set(outputs)]
 
 
 def test_the_variable_table_is_parsed_once_per_fmu_content(lane_fmus, tmp_path, monkeypatch):
     """read_variables keeps the parsed table under the FMU's SHA-256: a
     second read is the cached table, equal to the parse; a damaged or
-    foreign entry is parsed anew and replaced; keep_variables parses only
-    what is not kept; another FMU has its own entry."""
-    from railquake.master import fmu_unit
+    foreign entry, or one of the older format, is parsed anew and replaced;
+    keep_variables parses only what is not kept; another FMU has its own
+    entry."""
+    from railquake.master import variable_table as vt
 
-    monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", tmp_path)
+    monkeypatch.setattr(vt, "VARIABLES_CACHE", tmp_path)
     path = lane_fmus["excitation"]
-    parsed = fmu_unit.parse_variables(path)
-    assert fmu_unit.read_variables(path) == parsed
+    parsed = vt.parse_variables(path)
+    assert vt.read_variables(path) == parsed
     (entry,) = tmp_path.glob("*.json")
     assert entry.stem == hashlib.sha256(path.read_bytes()).hexdigest()
     calls = []
-    monkeypatch.setattr(fmu_unit, "parse_variables", lambda p: calls.append(p) or parsed)
-    assert fmu_unit.read_variables(path) == parsed and not calls  # from the table
-    for damage in ('{"format": 1, "guid"', '{"format": 0}', '[1, 2]',
-                   '{"format": 1, "guid": "g", "ident": "i", "variables": [["a", "0", "Real", '
-                   '"input", null]]}'):
+    monkeypatch.setattr(vt, "parse_variables", lambda p: calls.append(p) or parsed)
+    assert vt.read_variables(path) == parsed and not calls  # from the table
+    good = '"guid": "g", "ident": "i", "names": ["a"], "types": "0", "causalities": "2"'
+    for damage in ('{"format": 2, "guid"', '{"format": 0}', '[1, 2]',
+                   '{"format": 1, "guid": "g", "ident": "i", "variables": [["a", 0, "Real", '
+                   '"input", null]]}',  # the older format: rows
+                   '{"format": 2, %s, "refs": ["0"], "starts": [null]}' % good,
+                   '{"format": 2, %s, "refs": [0, 1], "starts": [null]}' % good,
+                   '{"format": 2, %s, "refs": [0], "starts": [null]}' % good.replace(
+                       '"2"', '"9"'),
+                   '{"format": 2, %s, "refs": [0], "starts": [null]}' % good.replace(
+                       '"0"', '"x"')):
         entry.write_text(damage)
-        assert fmu_unit.read_variables(path) == parsed and len(calls) == 1
+        assert vt.read_variables(path) == parsed and len(calls) == 1
         calls.clear()
-        assert fmu_unit.read_variables(path) == parsed and not calls  # replaced whole
+        assert vt.read_variables(path) == parsed and not calls  # replaced whole
     entry.unlink()
-    fmu_unit.keep_variables(path)  # the master's, before its workers start
+    vt.keep_variables(path)  # the master's, before its workers start
     assert len(calls) == 1 and entry.is_file()
-    fmu_unit.keep_variables(path)
+    vt.keep_variables(path)
     assert len(calls) == 1  # kept already: not parsed again
     monkeypatch.undo()
-    fmu_unit_cache = tmp_path / "other"
-    monkeypatch.setattr(fmu_unit, "VARIABLES_CACHE", fmu_unit_cache)
-    fmu_unit.read_variables(lane_fmus["vehicle"])
-    fmu_unit.read_variables(path)
-    assert len(list(fmu_unit_cache.glob("*.json"))) == 2
+    other_cache = tmp_path / "other"
+    monkeypatch.setattr(vt, "VARIABLES_CACHE", other_cache)
+    vt.read_variables(lane_fmus["vehicle"])
+    vt.read_variables(path)
+    assert len(list(other_cache.glob("*.json"))) == 2
 
 
 def test_interface_names_units_and_causality(small_fmus):

@@ -10,7 +10,7 @@ import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from railquake.fmus.base import C, VectorSlave
+from railquake.fmus.base import C, V, VectorSlave
 from railquake.master.scenario import from_dict
 from railquake.models import coupled_solver, reduced, structure_coupling as coupling, system
 from railquake.models import variants
@@ -211,6 +211,45 @@ def test_instances_of_a_unit_copy_its_declarations_and_own_their_values(tmp_path
     assert a.made == b.made == 1
     c = _unit(tmp_path, "c", 2)
     assert c._decl is not a._decl and len(c._r) == 4
+
+
+class _Declares(VectorSlave):
+    """Lane blocks between variables declared one by one, units per row."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.real("a", C.parameter, V.fixed, unit="m", start=1.5)
+        self.i_x = self.lane_block(["x", "z"], causality=C.input, unit="N", start=2.0)
+        self.real("b", C.output)
+        self.i_y = self.lane_block(["y"], causality=C.output)
+        self.set_unit(self.i_x[1], "m/s")
+        self.set_unit(self.i_y, "rad")
+        self.set_unit([self.idx("b")], "s")
+        self.finish_declarations()
+
+
+def test_lane_blocks_declare_the_variables_one_by_one_declarations_would(tmp_path):
+    """A lane block's variables (made only for the modelDescription) are
+    those ``real`` would declare one by one: names lane fastest, references
+    in order, starts, causalities and units per row; a unit is set for
+    whole rows only."""
+    res = tmp_path / "r"
+    res.mkdir()
+    (res / "railquake_fmu.json").write_text(json.dumps({"lanes": 3}))
+    u = _Declares(instance_name="u", resources=str(res))
+    got = [(v.name, v.causality, v.unit, v.start) for v in u.declared("real")]
+    assert got == [("a", C.parameter, "m", 1.5),
+                   *[(f"x[{l}]", C.input, "N", 2.0) for l in range(3)],
+                   *[(f"z[{l}]", C.input, "m/s", 2.0) for l in range(3)],
+                   ("b", C.output, "s", 0.0),
+                   *[(f"y[{l}]", C.output, "rad", 0.0) for l in range(3)]]
+    assert u.i_x.tolist() == [[1, 2, 3], [4, 5, 6]] and u.i_y.tolist() == [[8, 9, 10]]
+    assert u._r.tolist() == [1.5] + [2.0] * 6 + [0.0] * 4
+    assert u._input_r.tolist() == [False] + [True] * 6 + [False] * 4
+    with pytest.raises(ValueError, match="whole rows"):
+        u.set_unit(u.i_x[0, 1:], "kg")
+    with pytest.raises(IndexError):
+        u.set_unit([11], "kg")
 
 
 @pytest.mark.parametrize("shaken", [False, True])
