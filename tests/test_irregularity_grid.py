@@ -179,3 +179,32 @@ def test_the_measured_alternatives_place_valid_bins():
     e = S(k) * (k / band[0]) ** 4 * G._oscillator(k, *band)
     flat = e > 0.2 * e.max()
     assert flat.sum() > 10 and np.ptp(dk[flat]) < 0.02 * dk[flat].mean()
+
+
+def test_grids_are_made_once_per_parameters_speed_and_options(monkeypatch):
+    """grids() is made once per parameters, speed and the module's options
+    in a process (the plan and every batch's excitation unit ask), read-only,
+    equal to the grids made anew; other parameters, another speed or
+    another option are grids of their own."""
+    from railquake.master.scenario import load
+
+    p = load("scenarios/quick.toml").params
+    p["pem"]["grid"], p["seismic"]["enabled"] = "log", False
+    made = []
+    monkeypatch.setattr(G, "_GRIDS", {})
+    monkeypatch.setattr(G, "_grids", lambda q, v, f=G._grids: made.append(v) or f(q, v))
+    a = G.grids(p, SPEED)
+    b = G.grids(p, SPEED)
+    assert len(made) == 1 and a is not b and a.keys() == b.keys()
+    fresh = G._grids(p, SPEED)
+    for s in a:
+        assert a[s].k is b[s].k and np.array_equal(a[s].k, fresh[s].k)
+        assert np.array_equal(a[s].S, fresh[s].S) and np.array_equal(a[s].dk, fresh[s].dk)
+        with pytest.raises(ValueError, match="read-only"):
+            a[s].dk[0] = 1.0
+    G.grids(p, 0.5 * SPEED)
+    p["pem"]["n_irregularity"] += 1
+    G.grids(p, SPEED)
+    monkeypatch.setattr(G, "TRACK_RULE", "gauss4")
+    G.grids(p, SPEED)
+    assert len(made) == 4 + 1  # (and the fresh one above)

@@ -2,6 +2,7 @@
 convention is stated in the package docstring)."""
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -267,8 +268,35 @@ def enabled_sources(p: dict) -> tuple:
     return tuple(on)
 
 
+_GRIDS: dict = {}  # (parameters as JSON, speed, options) -> the grids of grids(), read-only
+_KEPT = 8  # scenarios and speeds kept (a sweep's cases in one process)
+
+
 def grids(p: dict, speed: float) -> dict:
-    """Independent-source grids: track in Omega (adaptive, log or linear), ground in w."""
+    """Independent-source grids: track in Omega (adaptive, log or linear), ground in w.
+
+    Made once per parameters and speed in a process: the master's plan
+    and every batch's excitation unit ask for them, and the adaptive track
+    grids take 0.1-0.2 s a source.  Their arrays are read-only."""
+    # with the module's own options, which a study may change between calls
+    options = (TABLE, TABLE_RES, TRACK_BACKGROUND, TRACK_BAND, BAND_ZETA, TRACK_RULE,
+               TRACK_BAND_CLIP)
+    try:
+        key = (json.dumps(p, sort_keys=True), float(speed), options)
+    except (TypeError, ValueError):  # parameters that are not plain data: made anew
+        return _grids(p, speed)
+    if key not in _GRIDS:
+        if len(_GRIDS) >= _KEPT:
+            _GRIDS.pop(next(iter(_GRIDS)))
+        made = _grids(p, speed)
+        for g in made.values():
+            for a in (g.k, g.dk, g.S, g.w):
+                a.flags.writeable = False
+        _GRIDS[key] = made
+    return dict(_GRIDS[key])
+
+
+def _grids(p: dict, speed: float) -> dict:
     out = {}
     for s in enabled_sources(p):
         if s in TRACK:
