@@ -8,9 +8,10 @@ pythonfmu 0.7's stock binary, the fallback, calls ``get_real(vrs: list) ->
 list`` and ``set_real(vrs, values)`` (likewise for Integer and String), the
 same gather/scatter behind a list conversion.  A serialized FMU state is
 data (JSON and .npz, ``state_to_bytes``), never a pickle.
-The ScalarVariable objects pythonfmu needs for the modelDescription are only
-created when the FMU is built (``to_xml``), so instantiating a unit with tens
-of thousands of variables costs no per-variable Python either.  ``to_xml``
+The ScalarVariable objects pythonfmu needs for the modelDescription, and
+the declarations of a lane block's variables (``LaneRows``), are only
+created when the FMU is built (``to_xml``), so instantiating a unit with
+10^5 variables costs no per-variable Python either.  ``to_xml``
 also adds what pythonfmu does not write: units (UnitDefinitions) and the
 InitialUnknowns of calculated parameters.
 
@@ -62,16 +63,17 @@ class Var:
 
 
 class LaneRows:
-    """Real variables declared by ``lane_block`` at references lo, lo + 1,
-    ...: per name a row of ``lanes`` variables, lane fastest, alike but for
-    the name and the row's unit.  Their Vars are made only when the FMU is
-    built (``vars``): a unit of 449 lanes declares some 10^5 of them when it
-    is first instantiated in a process, where a Var each took a second."""
+    """Real variables declared by ``lane_block``, consecutive references:
+    per name a row of ``lanes`` variables, lane fastest, alike (``like``)
+    but for the name and the row's unit.  Their Vars are made only when the
+    FMU is built (``vars``): a quick unit of 449 lanes declares up to
+    153 904 variables when it is first instantiated in a process, and a
+    Var each took about a second."""
 
-    __slots__ = ("lo", "names", "lanes", "like", "units")
+    __slots__ = ("names", "lanes", "like", "units")
 
-    def __init__(self, lo: int, names, lanes: int, like: Var):
-        self.lo, self.names, self.lanes, self.like = lo, list(names), lanes, like
+    def __init__(self, names, lanes: int, like: Var):
+        self.names, self.lanes, self.like = list(names), lanes, like
         self.units = [like.unit] * len(self.names)  # per row (set_unit)
 
     def __len__(self) -> int:
@@ -232,13 +234,12 @@ class VectorSlave(Fmi2Slave):
     def lane_block(self, names, causality, variability=V.continuous, initial=None, unit=None,
                    start=0.0, description=None) -> np.ndarray:
         """Declare a Real per (name, lane), lane fastest; returns indices
-        (len(names), lanes), a run.  (As ``real`` for each, in one pass: a
-        unit of 449 lanes declares some 10^5 of them when it is first
-        instantiated in a process.)"""
+        (len(names), lanes), a run.  (As ``real`` for each, declared as one
+        LaneRows: the Vars are made only for the modelDescription.)"""
         lo = self._count["real"]
-        rows = LaneRows(lo, names, self.lanes, Var(None, "real", causality, variability,
-                                                   _initial(causality, initial), unit,
-                                                   float(start), description))
+        rows = LaneRows(names, self.lanes, Var(None, "real", causality, variability,
+                                               _initial(causality, initial), unit,
+                                               float(start), description))
         self._decl["real"].append(rows)
         self._count["real"] = lo + len(rows)
         return np.arange(lo, lo + len(rows)).reshape(len(rows.names), self.lanes)

@@ -2,11 +2,12 @@
 causality, start), read once per FMU content and kept in a cache.
 
 A structure unit of 449 lanes has 153 904 variables.  Its 30 MB of XML take
-3.4 s to parse (``parse_variables``, a streaming parse); the table kept in
-VARIABLES_CACHE under the file's SHA-256 is read in a tenth of a second,
-because it is held as columns (a list of names, one of value references,
-a code per type and causality): no Python object per variable is made
-unless one is asked for (``VariableTable[i]``, iteration, ``by_name``).
+about 4 s to parse (``parse_variables``, a streaming parse); the table kept
+in VARIABLES_CACHE under the file's SHA-256 is read in 0.25 s, the hash
+included, because it is held as columns (a list of names, one of value
+references, a code per type and causality): no Python object per variable
+is made unless one is asked for (``VariableTable[i]``, iteration,
+``by_name``).  Rows of tuples took 1.3 s (docs/performance.md).
 """
 from __future__ import annotations
 
