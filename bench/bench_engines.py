@@ -11,7 +11,9 @@ B  the same batch of lanes through the FMUs and the monolithic engine, on
    worst MV and SD errors against the monolithic run (bench/coupling_study.py).
 quick       `railquake run scenarios/quick.toml` (PEM, FMUs) end to end.
 quick-one-worker  the same PEM in one process, through the FMUs and through
-            the monolithic engine, one after the other, and their ratio.
+            the monolithic engine, one after the other, and their ratio;
+            the FMU run split into its unit files read, its batches' set-up,
+            their steps and the time in Python's garbage collector.
 setup       the FMU path's set-up outside the steps (quick): each unit's
             variable table parsed and read from the cache, and per batch the
             units' instantiation, the links and the initialization.
@@ -57,6 +59,7 @@ Peak memory is the resident-set maximum of this process and of its workers.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import resource
@@ -226,10 +229,37 @@ def part_quick_one_worker():
     ratio."""
     walls = {}
     for engine in ("cosim", "monolithic"):
-        r = run_end_to_end(f"quick PEM {engine}, one worker", scenario("scenarios/quick.toml"),
-                           engine=engine, workers=1)
+        prepare_engine(engine, scenario("scenarios/quick.toml").params)  # builds outside the GC time
+        with _timed_parts(RUN_PARTS) as parts, _gc_time() as gc_s:
+            r = run_end_to_end(f"quick PEM {engine}, one worker", scenario("scenarios/quick.toml"),
+                               engine=engine, workers=1)
         walls[engine] = r["wall_s"]
+        if engine == "cosim":  # where the FMU run's time went (wall seconds)
+            setup = parts.get("batch set-up", 0.0)
+            report("quick PEM cosim, one worker: split", unit_files_s=parts.get("unit files", 0.0),
+                   batch_setup_without_unit_files_s=setup - parts.get("unit files", 0.0),
+                   steps_s=parts.get("steps", 0.0), gc_s=gc_s[0], gc_full_collections=gc_s[1],
+                   rest_s=r["wall_s"] - setup - parts.get("steps", 0.0))
     report("quick PEM one worker, FMUs / monolithic", ratio=walls["cosim"] / walls["monolithic"])
+
+
+class _gc_time:
+    """[seconds in Python's garbage collector, full collections] while open."""
+
+    def __enter__(self):
+        self.total, self._t0 = [0.0, 0], 0.0
+        gc.callbacks.append(self._callback)
+        return self.total
+
+    def _callback(self, phase, info):
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.total[0] += time.perf_counter() - self._t0
+            self.total[1] += info["generation"] == 2
+
+    def __exit__(self, *exc):
+        gc.callbacks.remove(self._callback)
 
 
 def part_setup(path="scenarios/quick.toml"):
@@ -268,14 +298,18 @@ def part_setup(path="scenarios/quick.toml"):
 
 
 class _timed_parts:
-    """Wall seconds spent in the parts of CosimRun's set-up while open."""
+    """Wall seconds spent in each of ``parts`` ((owner, attribute, label)
+    of functions) while open; by default the parts of CosimRun's set-up."""
 
     PARTS = ((fmu_unit.FmuUnit, "__init__", "instantiate"), (cosim, "link", "links"),
              (cosim.CosimRun, "_initialize", "initialize"))
 
+    def __init__(self, parts=PARTS):
+        self.parts = parts
+
     def __enter__(self):
         self.times, self.saved = {}, []
-        for owner, name, label in self.PARTS:
+        for owner, name, label in self.parts:
             f = getattr(owner, name)
             self.saved.append((owner, name, f))
             setattr(owner, name, self._timed(f, label))
@@ -293,6 +327,12 @@ class _timed_parts:
     def __exit__(self, *exc):
         for owner, name, f in self.saved:
             setattr(owner, name, f)
+
+
+# a whole FMU run's parts: the unit files read (once per engine), each
+# batch's set-up (the unit files included) and its steps
+RUN_PARTS = ((cosim.CosimEngine, "unit_file", "unit files"),
+             (cosim.CosimRun, "__init__", "batch set-up"), (cosim.CosimRun, "loop", "steps"))
 
 
 def lanes_per_worker(p, workers: int = 2, most: int | None = None) -> int:
