@@ -23,8 +23,9 @@ fmus: $(STAMP)
 	$(BIN)/railquake build-fmus --out build/fmus
 
 # The paper's studies of Sec. 7 (scenarios/paper/, docs/studies.md).  LONG:
-# about 6.7 h through the FMUs on the 2-core Intel machine, projected from
-# measured batches (docs/performance.md, "End to end on the Intel machine"),
+# about 3.2 h through the FMUs on the 2-core AMD EPYC and 6.7 h on the
+# 2-core Intel, projected from measured batches (docs/performance.md, "End
+# to end on the AMD machine" and "End to end on the Intel machine"),
 # at the paper's settings (200 frequencies per source, 1500 MCM samples,
 # 14 + 4 sweep cases).  Resumable: run it again after an
 # interruption and it goes on where it stopped.  It writes the results, their

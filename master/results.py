@@ -19,6 +19,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from railquake.fmus.build import fmi_layer
 from railquake.models import analysis, safety, validity
@@ -306,8 +307,10 @@ class ResultsFile:
         self.f.flush()
 
     # ---------------------------------------------------------------- final
-    def finalize(self) -> None:
-        """Write the statistics models.analysis computes from /raw."""
+    def finalize(self, threads: int = 1) -> None:
+        """Write the statistics models.analysis computes from /raw; the
+        Gaussian sampling of the safety criteria (matrix products) with
+        ``threads`` BLAS threads (the run's workers, done by now)."""
         f, plan = self.f, self.plan
         raw = f["raw"]
         mean = raw["mean"][:]
@@ -325,7 +328,8 @@ class ResultsFile:
                 self._pem_channel(g, c, mean[c])
             if plan.n_samples:
                 self._mcm_channel(f.require_group(f"mcm/{name}"), c)
-        self._safety()
+        with threadpool_limits(threads):  # 1.9 x on 2 cores for quick's products
+            self._safety()
         self._validity()
         f.attrs["complete"] = True
         f.flush()

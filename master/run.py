@@ -220,7 +220,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
                 with (nullcontext(executor) if executor
                       else executor_for(workers, dask, len(todo))) as runner:
                     _run_jobs(rf, plan.jobs(todo, engine), runner, progress)
-            rf.finalize()
+            # the statistics here, on the cores the workers had
+            rf.finalize(threads=worker_count(workers, os.cpu_count() or 1))
         except BaseException:
             try:
                 keep = rf.done_count() > 0

@@ -122,6 +122,27 @@ def test_gaussian_sampling_of_a_single_harmonic():
     assert abs(p - np.exp(-1.5**2 / 2)) < 3 * se
 
 
+def test_gaussian_sampling_does_not_depend_on_the_blas_threads():
+    """The run's statistics sample the criteria with as many BLAS threads
+    as it had workers (master.results.ResultsFile.finalize): the summed
+    products differ by round-off only, so at most a draw on the barrier
+    itself may change side."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 2.0, 1500)
+    w = rng.uniform(5.0, 60.0, 300)
+    amp = rng.uniform(0.02, 0.1, 300)[:, None]
+    B = np.empty((600, len(t)))
+    B[0::2], B[1::2] = amp * np.cos(np.outer(w, t)), amp * np.sin(np.outer(w, t))
+    crit = safety.Criterion("x", 3.2, "-", "", (safety.Barrier("x", 3.2, -3.2),))
+    p = []
+    for threads in (1, 2):
+        with threadpool_limits(threads):
+            p.append(safety.p_exceed_gauss({"x": (np.zeros_like(t), B)}, crit, draws=4000)[0])
+    assert 0.05 < p[0] < 0.95 and abs(p[1] - p[0]) <= 2 / 4000, p
+
+
 def test_crossing_rates_closed_form():
     """Rice's rate nu0 exp(-r^2 / 2) for Poisson; Vanmarcke's factor
     (1 - exp(-sqrt(2 pi) q^1.2 r)) / (1 - exp(-r^2 / 2)) tends to 1 for a
