@@ -229,10 +229,10 @@ def part_quick_one_worker():
     ratio."""
     walls = {}
     for engine in ("cosim", "monolithic"):
-        prepare_engine(engine, scenario("scenarios/quick.toml").params)  # builds outside the GC time
+        sc = scenario("scenarios/quick.toml")
+        prepare_engine(engine, sc.params)  # the builds outside the GC time
         with _timed_parts(RUN_PARTS) as parts, _gc_time() as gc_s:
-            r = run_end_to_end(f"quick PEM {engine}, one worker", scenario("scenarios/quick.toml"),
-                               engine=engine, workers=1)
+            r = run_end_to_end(f"quick PEM {engine}, one worker", sc, engine=engine, workers=1)
         walls[engine] = r["wall_s"]
         if engine == "cosim":  # where the FMU run's time went (wall seconds)
             setup = parts.get("batch set-up", 0.0)

@@ -68,7 +68,7 @@ class LaneRows:
     but for the name and the row's unit.  Their Vars are made only when the
     FMU is built (``vars``): a quick unit of 449 lanes declares up to
     153 904 variables when it is first instantiated in a process, and a
-    Var each took about a second."""
+    Var for each took about a second in all."""
 
     __slots__ = ("names", "lanes", "like", "units")
 

@@ -63,14 +63,6 @@ class VariableTable(Sequence):
         self._type_of, self._caus_of = self._types.tolist(), self._caus.tolist()
         self.by_name = _ByName(self)
 
-    @classmethod
-    def of(cls, variables) -> "VariableTable":
-        """The table of Variable rows."""
-        v = list(variables)
-        return cls([x.name for x in v], [x.valueReference for x in v],
-                   [TYPES.index(x.type) for x in v],
-                   [CAUSALITIES.index(x.causality) for x in v], [x.start for x in v])
-
     def __len__(self) -> int:
         return len(self._names)
 
