@@ -87,7 +87,10 @@ def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> n
     inertia = contacts.Mc @ rz2
     if contacts.motion is None:  # (with wave passage rz2 is the absolute motion)
         inertia = inertia + contacts.ground_mass[:, None] * ag[1][None, :]
-    return ops.L.T @ (Eu @ r + Ev @ dr) - ops.Hz.T @ (static + inertia) + S @ ag
+    # Hz is the vertical rows of L (moving_contacts.ContactOps): one product
+    g = Eu @ r + Ev @ dr
+    g[:len(static)] -= static + inertia
+    return ops.L.T @ g + S @ ag
 
 
 def port_inputs(ops, speed: float, u, ud, values, rows=None, vertical: bool = False):
