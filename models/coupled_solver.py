@@ -107,14 +107,14 @@ class CoupledSolver:
         pt = self.sparse
         r, dr, _ = coupling.irregularity_inputs(values)
         fs = coupling.structure_load(self.sys.structure, self.sys.contacts, t, ops, values,
-                                     gravity, pt.Eu, pt.Ev)
+                                     gravity, pt.Eu, pt.Ev,
+                                     None if f_state is None else pt.Eg @ f_state)
         fv = pt.Bu @ r
         fv += pt.Bv @ dr
         if self.motion is None:  # (with wave passage the port is in absolute coordinates)
             fv += self.ground @ ground_acc(values)
         if f_state is not None:
             fv += pt.Bg @ f_state
-            fs += ops.L.T @ (pt.Eg @ f_state)
         return np.vstack([fv, fs])
 
     def load_f_state(self, ops, f_state) -> np.ndarray:

@@ -74,12 +74,15 @@ def irregularity_inputs(values):
     return cached
 
 
-def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> np.ndarray:
+def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev,
+                   f_rows=None) -> np.ndarray:
     """Loads on the structure at time t that do not depend on its motion or
     on the vehicle state: irregularity feedthrough, static wheel loads (lanes
     with gravity), wheelset inertia of the irregularity, ground motion (the
     effective force -M iota a_g on the structure, and with a shaken train
-    on the wheelsets' vertical inertia, -Mc 1 a_gz at the contacts)."""
+    on the wheelsets' vertical inertia, -Mc 1 a_gz at the contacts);
+    ``f_rows``: forces at the contact rows to add (the frozen vehicle-state
+    forces' part, Eg f_state), taken into the same product with L."""
     r, dr, rz2 = irregularity_inputs(values)
     static = contacts.W[:, None] * np.asarray(gravity, float)[None, :]
     S = model.seismic_load(contacts.axle_x(t))
@@ -89,6 +92,8 @@ def structure_load(model, contacts, t: float, ops, values, gravity, Eu, Ev) -> n
         inertia = inertia + contacts.ground_mass[:, None] * ag[1][None, :]
     # Hz is the vertical rows of L (moving_contacts.ContactOps): one product
     g = Eu @ r + Ev @ dr
+    if f_rows is not None:
+        g += f_rows
     g[:len(static)] -= static + inertia
     return ops.L.T @ g + S @ ag
 
