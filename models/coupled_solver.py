@@ -379,12 +379,6 @@ class _ReducedStep:
         self.A0t = np.zeros((ns, ns))
         self.A0t[:m, :m] = (np.eye(m) + c1 * red.Cqq + c2 * np.diag(red.w2)).T
         self.S = np.empty((ns, ns), order="F")
-        # C0 and the moving columns of K0 written in place each step (their
-        # block over the modes constant): C0 v~ + K0 u~ are two products,
-        # not seven over the blocks
-        self.C0 = np.zeros((ns, ns))
-        self.C0[:m, :m] = red.Cqq
-        self.K0p = np.zeros((ns, ns - m))
         self.ops, self._products = None, None  # of the last solve
 
     def solve(self, t: float, f_star, up, vp):
@@ -439,33 +433,29 @@ class _ReducedStep:
         inner += pt.Eu @ b
         inner *= -1.0
         inner[:n] += self.Mc @ ((2 * v) * Dv_[R:] + v**2 * Du_[2 * R:])
-        # the structure's right-hand side f* - C0 v~ - K0 u~ + L^T (Q yv - inner)
-        # after the port states are eliminated, built transposed (lanes x ns,
-        # C order) so that getrs takes it as a Fortran array without a copy
-        C0, K0p = self.C0, self.K0p
-        C0[:m, m:] = Cqp
-        C0[m:, :m] = Cqp.T
-        C0[m:, m:] = Cp
-        K0p[:m], K0p[m:] = Kqp, Kp
+        # C0 v~ + K0 u~ of the structure by its blocks (modes, residual)
+        uq, up_, vq, vp_ = us[:m], us[m:], vs[:m], vs[m:]
+        c0k0 = np.empty(vs.shape)  # (C order: its blocks of rows contiguous)
+        np.matmul(red.Cqq, vq, out=c0k0[:m])
+        c0k0[:m] += Cqp @ vp_
+        c0k0[:m] += red.w2[:, None] * uq
+        c0k0[:m] += Kqp @ up_
+        c0k0[m:] = Cqp.T @ vq
+        c0k0[m:] += Cp @ vp_
+        c0k0[m:] += Kp @ up_
+        # eliminate the port states
         yv = self.Avi @ rv
-        rsT = np.matmul((self.Q @ yv - inner).T, L)
-        rsT -= np.matmul(vs.T, C0.T)
-        rsT -= np.matmul(us[m:].T, K0p.T)
-        rsT[:, :m] -= us[:m].T * red.w2
-        rsT += f_star[nv:].T
-        xs, info = self._getrs(*lu, rsT.T, overwrite_b=True)
+        rs = f_star[nv:] - c0k0 + L.T @ (self.Q @ yv - inner)
+        xs, info = self._getrs(*lu, rs)
         if info:
             raise ValueError(f"illegal value in the {-info}th argument of getrs")
         # [L; L1] a* for the port states, and Hz2 a* for the contact rows
         Dx_ = D[:2 * R + n] @ xs
         w = self.P0 @ Dx_[:R]
         w += self.P1 @ Dx_[R:2 * R]
-        out = np.empty((nv + len(xs), xs.shape[1]), order="F")  # as the states
-        out[:nv] = self.Avi @ w
-        out[:nv] += yv
-        out[nv:] = xs
+        xv = yv + self.Avi @ w
         self.ops, self._products = ops, (Du_, Dv_, Dx_)
-        return out
+        return np.vstack([xv, xs])
 
     def _factor(self, S):
         """LU of S in place (LAPACK's getrf, as scipy.linalg.lu_factor with
