@@ -124,11 +124,16 @@ class ProcessPool(Executor):
             pool.shutdown()
 
 
-def worker_count(requested: int, batches: int) -> int:
-    """Processes: the requested number (0: all cores), at most the cores and
-    the batches."""
+def allowed_cores(requested: int) -> int:
+    """The cores a run may use: the requested number (0: all), at most the
+    machine's."""
     cores = os.cpu_count() or 1
-    return max(1, min(requested or cores, cores, batches))
+    return max(1, min(requested or cores, cores))
+
+
+def worker_count(requested: int, batches: int) -> int:
+    """Processes: the cores a run may use, at most one per batch."""
+    return max(1, min(allowed_cores(requested), batches))
 
 
 def local(workers: int, batches: int) -> Executor:

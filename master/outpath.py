@@ -90,6 +90,9 @@ def file_out(value, default, siblings=(), replaces=None) -> Path:
     is ``what`` the command writes: ``why_not(path)`` is None for one, else
     what the file is instead."""
     path = _given(value, default)
+    if not path.name:  # "." or "/": a folder, with no name to put a suffix on
+        raise InputError(f"--out {path} is a folder, not a file this command writes; give a "
+                         f"file name, e.g. {path / 'run.h5'}")
     for p in (path, *(path.with_name(path.name + s) for s in siblings)):
         st = _target(p)
         if st is not None and not stat.S_ISREG(st.st_mode):

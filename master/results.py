@@ -197,6 +197,25 @@ def resume_source(out: Path, key: str) -> Path | None:
     return part
 
 
+def refuse_discarding(out: Path) -> None:
+    """A run without --resume makes ``<out>.partial`` anew; refuse it when
+    that file holds batches an interrupted run finished (hours, on the
+    paper case), so that forgetting --resume loses nothing.  A partial file
+    that does not open, or has no finished batch, holds nothing to keep."""
+    part = partial_path(out)
+    if not part.exists():
+        return
+    try:
+        with h5py.File(part, "r") as f:
+            done = f["raw/done"][:] if "run_key" in f.attrs and "raw/done" in f else []
+    except OSError:
+        return
+    if any(done):
+        raise OutputError(f"--out: {part} keeps {int(sum(done))} of {len(done)} finished "
+                          "batches of an interrupted run; continue it with --resume, or "
+                          "delete it to start again")
+
+
 def version(path: Path) -> str:
     """The results version a file was written by ('' if it has none)."""
     with h5py.File(path, "r") as f:

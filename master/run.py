@@ -34,7 +34,7 @@ from .fmu_trial import try_user_fmu
 from .variable_table import keep_variables
 from .outpath import file_out
 from .results import (REPLACES, OutputError, OutputLock, ResultsFile, check_out,
-                      partial_path, resume_source, run_key)
+                      partial_path, refuse_discarding, resume_source, run_key)
 from .scenario import Scenario, load
 from .summary import print_summary
 
@@ -208,6 +208,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     check_out(out)
     with OutputLock(out):
         key = run_key(sc.text, method, engine)
+        if not resume:
+            refuse_discarding(out)  # an interrupted run's batches (before any build)
         part = resume_source(out, key) if resume else None  # refused before any build
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
@@ -221,7 +223,7 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
                       else executor_for(workers, dask, len(todo))) as runner:
                     _run_jobs(rf, plan.jobs(todo, engine), runner, progress)
             # the statistics here, on the cores the workers had
-            rf.finalize(threads=worker_count(workers, os.cpu_count() or 1))
+            rf.finalize(threads=executors.allowed_cores(workers))
         except BaseException:
             try:
                 keep = rf.done_count() > 0
@@ -251,19 +253,26 @@ def _run_jobs(rf: ResultsFile, jobs: list[BatchJob], executor: Executor,
 
 
 # The cost model of the plan line, from docs/performance.md's measured
-# figures (AMD, 2 cores): a monolithic step costs a lane-independent part and
-# a part per lane, measured on the quick (3 spans, 2 cars: 1.05 ms + 12.9 us
-# per lane) and the paper case (15 spans, 8 cars: 6.68 ms + 97.8 us per lane),
-# here a power law of the spans through both; a co-simulation step 2.7 times
-# the monolithic one (a paper batch of 201 lanes: 65.6 against 24.2 ms);
-# about 10 s of start-up.  Memory: a process holds about 200 MB and 0.5 MB
+# figures (AMD, 2 cores, tenth session, 72e5c5f): a monolithic step costs a
+# lane-independent part and a part per lane, measured on the quick case (3
+# spans: 41 and 449 lanes 1.87 and 5.95 ms, so 1.46 ms + 10.0 us per lane)
+# and the paper case (15 spans: 6.68 ms + 97.8 us per lane, which gives its
+# measured 26.0-26.5 ms at 201 lanes), here a power law of the spans through
+# both; a co-simulation step costs 1.35 times the monolithic one on quick
+# (1.31-1.42) and 1.13 on the paper case (1.115-1.148), a power law again;
+# two workers side by side slow each other by 1.32 (the paper's independent
+# PEM: 271 s of CPU per batch against 205 s alone, eleventh session); about
+# 10 s of start-up.  The machine's own drift is 15-45 % (docs/performance.md,
+# "The AMD machine's day").  Memory: a process holds about 200 MB and 0.5 MB
 # per lane and car (the paper's independent PEM: 0.96 GB largest process at
 # 201 lanes of 8 cars, 2.2 GB all; the quick PEM 290 MB at 129 lanes of 2).
-# It gives the paper PEM's 56 min as 59 min, its 2.2 GB as 2.2 GB, the quick
-# PEM's 19 s as 24 s and 0.69 GB as 0.86 GB; the paper MCM's 1.0 h as 38 min.
-_STEP_FIXED_S, _STEP_LANE_S, _SPANS = 1.05e-3, 12.9e-6, 3
-_EXP_FIXED, _EXP_LANE = 1.15, 1.26  # log(6.68 / 1.05) / log(5), log(97.8 / 12.9) / log(5)
-_COSIM_FACTOR, _START_S = 2.7, 10.0
+# It gives the paper's independent PEM (27.3-29.6 min measured) as 33 min,
+# its combined form (4.1-5.3 min) as 5.6 min, make run's PEM (23-29 s) as
+# 30 s.
+_STEP_FIXED_S, _STEP_LANE_S, _SPANS = 1.46e-3, 10.0e-6, 3
+_EXP_FIXED, _EXP_LANE = 0.945, 1.417  # log(6.68 / 1.46) / log(5), log(97.8 / 10.0) / log(5)
+_COSIM_FACTOR, _EXP_COSIM = 1.35, -0.111  # log(1.13 / 1.35) / log(5)
+_SIDE_BY_SIDE, _START_S = 1.32, 10.0
 _PROC_BYTES, _LANE_CAR_BYTES = 200e6, 0.5e6
 
 
@@ -272,7 +281,9 @@ def estimate(plan: Plan, p: dict, engine: str, workers: int) -> tuple[float, flo
     from the cost model above (an estimate: within a factor of 2)."""
     s = p["bridge"]["n_spans"] / _SPANS
     fixed, per_lane = _STEP_FIXED_S * s ** _EXP_FIXED, _STEP_LANE_S * s ** _EXP_LANE
-    factor = _COSIM_FACTOR if engine == "cosim" else 1.0
+    factor = _COSIM_FACTOR * s ** _EXP_COSIM if engine == "cosim" else 1.0
+    if workers > 1 and len(plan.batches) > 1:
+        factor *= _SIDE_BY_SIDE
     steps = round(plan.duration / p["solver"]["dt"])
     times = sorted((factor * steps * (fixed + per_lane * b.lanes) for b in plan.batches),
                    reverse=True)

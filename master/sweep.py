@@ -34,7 +34,7 @@ from . import errors, user_vehicle
 from .fmu_trial import try_user_fmu
 from .outpath import folder_out
 from .preflight import validate
-from .results import OutputLock, partial_path, run_key, unreadable
+from .results import OutputLock, partial_path, refuse_discarding, run_key, unreadable
 from .run import execute, executor_for
 from .scenario import Scenario, load, to_toml
 
@@ -258,6 +258,9 @@ def _run_cases(cases, plans, base, sets, out, method, engine, workers, resume, p
         if damaged:
             raise ParameterError(f"--resume: {damaged[0].removeprefix('damaged: ')}; remove "
                                  "it or rerun without --resume")
+    else:  # every case before any is run, not one at a time
+        for c in cases:
+            refuse_discarding(out / c.file)
     write_manifest(out, base, sets, cases, method, engine)
     lanes = [plan.lanes for plan in plans]
     todo = [i for i, s in enumerate(states) if s != "complete"]

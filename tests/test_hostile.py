@@ -111,6 +111,19 @@ def test_unusable_out_is_one_line_exit_2_and_untouched(tmp_path, capsys, results
     assert (_snapshot(Path(out)), _snapshot(Path(out).parent) if out else None) == before
 
 
+@pytest.mark.parametrize("out", [".", "/"])
+@pytest.mark.parametrize("command", FILE_COMMANDS)
+def test_a_folder_without_a_name_as_out_is_one_line(tmp_path, capsys, monkeypatch, results,
+                                                    command, out):
+    """--out . or / where a file is written: a folder, one line, exit 2 (it
+    was exit 1 with Python's words for a path without a name)."""
+    monkeypatch.chdir(tmp_path)
+    before = sorted(os.listdir(tmp_path))
+    rc, err = cli(capsys, *_argv(command, results), f"--out={out}")
+    assert rc == 2 and "--out" in one_line(err) and "is a folder" in one_line(err), err
+    assert sorted(os.listdir(tmp_path)) == before
+
+
 def _foreign_hdf5(tmp):
     import h5py
 
@@ -589,18 +602,23 @@ def test_a_plan_beyond_the_memory_is_refused_naming_run_lanes(tmp_path, capsys, 
     assert not list(tmp_path.glob("r.h5*"))
 
 
-def test_the_cost_model_gives_the_measured_paper_pem_within_2x():
-    """docs/performance.md: the paper's independent PEM, 12 batches of 201
-    lanes on 2 workers, 56.1 min and 2.20 GB for all processes (measured);
-    the model the plan line uses is calibrated on these figures' parts (a
-    step's fixed and per-lane costs), not on this total."""
-    sc = load(ROOT / "scenarios" / "paper_7_1.toml")
+@pytest.mark.parametrize("name, combine, minutes, peak_gb", [
+    ("paper_7_1.toml", "independent", 27.3, 2.47),  # 12 batches of 201 lanes
+    ("paper_7_1.toml", "paper", 4.05, 2.31),        # 2 batches side by side
+    ("quick.toml", "independent", 22.9 / 60, 1.2)])  # make run's PEM
+def test_the_cost_model_gives_the_measured_runs_within_2x(name, combine, minutes, peak_gb):
+    """docs/performance.md, "The figures" (AMD, 2 workers, FMUs, eleventh
+    session): wall time and peak memory of all processes, measured.  The
+    model the plan line uses is calibrated on a step's parts (fixed and per
+    lane, each engine) and on the workers' slowing of each other, not on
+    these totals."""
+    sc = load(ROOT / "scenarios" / name)
+    sc.params["pem"]["combine"] = combine
     for key in ("grid", "seismic_grid"):  # the same lanes, no resonances to compute
         sc.params["pem"][key] = "linear"
     plan = validate(sc, "pem", "cosim")
     seconds, peak = run.estimate(plan, sc.params, "cosim", 2)
-    assert len(plan.batches) == 12
-    assert 0.5 < seconds / (56.1 * 60) < 2 and 0.5 < peak / 2.20e9 < 2
+    assert 0.5 < seconds / (minutes * 60) < 2 and 0.5 < peak / (peak_gb * 1e9) < 2
 
 
 # ------------------------------------------------------------------ generated input

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from railquake.master import results as results_mod
-from railquake.master.results import ResumeError, lock_holder, partial_path
+from railquake.master.results import OutputError, ResumeError, lock_holder, partial_path
 from railquake.master.run import execute
 from railquake.master.scenario import Scenario, to_toml
 from test_trust import small, wait_for_first_batch
@@ -86,6 +86,10 @@ def test_killed_run_resumed_equals_uninterrupted(uninterrupted, tmp_path, monkey
     with h5py.File(partial_path(out), "r") as f:  # a valid file, marked incomplete
         assert not f.attrs["complete"]
         assert f["raw/done"][:].sum() == 2
+    kept = partial_path(out).read_bytes()
+    with pytest.raises(OutputError, match="keeps 2 of 4 finished batches.*--resume"):
+        execute(scenario(), "all", "monolithic", out, workers=1, progress=False)  # forgot it
+    assert partial_path(out).read_bytes() == kept and not out.exists()
     execute(scenario(), "all", "monolithic", out, workers=1, resume=True, progress=False)
     assert not partial_path(out).exists()
     a, b = datasets(uninterrupted), datasets(out)

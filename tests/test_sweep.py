@@ -4,6 +4,7 @@ and batch by batch."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import h5py
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from railquake.master import cli, sweep
+from railquake.master.results import OutputError, partial_path
 from railquake.master.scenario import load
 from railquake.models.parameters import ParameterError
 
@@ -107,6 +109,23 @@ def test_resume_skips_complete_and_finishes_partial(study, monkeypatch):
     with h5py.File(target, "r") as f:
         assert f.attrs["complete"]
         np.testing.assert_array_equal(f["channels/motor_carbody_vertical_acc/sd"][:], before)
+
+
+def test_without_resume_an_interrupted_case_is_kept(study, monkeypatch):
+    """A sweep rerun without --resume refuses, before any case runs, to
+    start a case anew over the finished batches its interrupted run left."""
+    out, cases = study
+    part = partial_path(out / cases[1].file)
+    shutil.copyfile(out / cases[1].file, part)  # as an interrupted run leaves it
+    calls = []
+    monkeypatch.setattr(sweep, "execute", lambda *a, **k: calls.append(a))
+    try:
+        with pytest.raises(OutputError, match=f"{part.name} keeps .* --resume"):
+            sweep.run_sweep(load(TINY), [sweep.parse_set(s) for s in SETS], out, "pem",
+                            "monolithic", workers=1, progress=False, log=None)
+    finally:
+        part.unlink()
+    assert calls == []
 
 
 def test_resume_refuses_a_file_of_another_run(study, tmp_path):
