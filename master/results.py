@@ -475,10 +475,11 @@ class ResultsFile:
         final = n_ch * n_t * (maps + (labels + 16) * 8)
         return int(1.05 * (sum(sizes) + final)) + 2**20
 
-    def check_space(self) -> None:
+    def check_space(self) -> int:
         """Refuse, before any batch runs, a file system without room for the
         results (a run that fills the disk fails at its end, after the work,
-        and HDF5 does not recover from a failed write)."""
+        and HDF5 does not recover from a failed write); else the bytes the
+        run will still write."""
         need = self.bytes_to_come()
         free = shutil.disk_usage(self.path.parent).free
         if free < need:
@@ -486,6 +487,7 @@ class ResultsFile:
             raise OutputError(f"--out {out}: its file system has {free / 2**20:.0f} MB free, "
                               f"the results need about {need / 2**20:.0f} MB; free some space "
                               "or choose another --out")
+        return need
 
     def close_failed(self) -> None:
         """Close after a failure, which may be the file's own (the disk full):

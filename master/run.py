@@ -198,7 +198,8 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
     first batch leaves no partial file.  The batches go to ``executor``
     (kept open: a sweep's), else to one made for this run from ``workers``
     and ``dask`` (a scheduler address; --dask overrides [run] dask).
-    ``on_start``: called when every check has passed, before anything is
+    ``on_start(bytes)``: called with the bytes the run will still write when
+    every check has passed, before anything is
     built; ``plan``: the scenario's plan when the caller has it already."""
     out = Path(out)
     p = sc.params
@@ -213,9 +214,9 @@ def execute(sc: Scenario, method: str, engine: str, out: Path, workers: int = 0,
         part = resume_source(out, key) if resume else None  # refused before any build
         rf = ResultsFile(part or partial_path(out), plan, sc, method, engine, part is not None)
         try:
-            rf.check_space()  # before any work (OutputError: exit code 2)
+            size = rf.check_space()  # before any work (OutputError: exit code 2)
             if on_start:  # every check passed (run_command's trial and plan line)
-                on_start()
+                on_start(size)
             prepare_engine(engine, p, log=errors.say if progress else None)
             todo = rf.pending()
             if todo:
@@ -309,9 +310,10 @@ def available_memory() -> float | None:
     return None
 
 
-def announce(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> None:
+def announce(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool,
+             size: int = 0) -> None:
     """The plan in one line on stderr before the run starts (``--quiet``:
-    none); a plan whose estimated peak memory exceeds the available memory
+    none), with ``size``, the bytes the run will write; a plan whose estimated peak memory exceeds the available memory
     is refused (ParameterError naming run.lanes, exit code 2)."""
     n = 1 if dask else worker_count(workers, len(plan.batches))
     seconds, peak = estimate(plan, p, engine, n)
@@ -331,15 +333,20 @@ def announce(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) 
           f"{'es' if len(plan.batches) > 1 else ''} of up to "
           f"{max(b.lanes for b in plan.batches)} {where} ({engine}); estimated "
           f"{mins}{' if one worker' if dask else ''} and {peak / 1e9:.1f} GB {per} "
-          "(a cost model from docs/performance.md's figures, within a factor of 2)",
-          file=sys.stderr)
+          "(a cost model from docs/performance.md's figures, within a factor of 2)"
+          f"{f'; it writes about {_bytes(size)}' if size else ''}", file=sys.stderr)
 
 
-def start(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool) -> None:
+def _bytes(n: int) -> str:
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.0f} MB"
+
+
+def start(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool,
+          size: int = 0) -> None:
     """What run_command does once every check passed: try a user's vehicle
     FMU in a child process (master.fmu_trial), then print the plan."""
     try_user_fmu(p)
-    announce(plan, p, engine, workers, dask, quiet)
+    announce(plan, p, engine, workers, dask, quiet, size)
 
 
 def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> int:
@@ -363,8 +370,8 @@ def run_command(args, sc: Scenario | None = None, plan: Plan | None = None) -> i
     try:
         execute(sc, args.method, args.engine, out, args.workers, args.resume,
                 progress=not args.quiet, dask=getattr(args, "dask", None),
-                on_start=lambda: start(plan, p, args.engine, args.workers, dask,
-                                       args.quiet), plan=plan)
+                on_start=lambda size: start(plan, p, args.engine, args.workers, dask,
+                                            args.quiet, size), plan=plan)
     except BaseException as e:  # noqa: BLE001 - one line and the code (master.errors)
         return errors.handle(e, after=_kept(out))
     print_summary(out, time.perf_counter() - t0)

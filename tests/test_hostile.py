@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import socket
 import stat
 import subprocess
@@ -588,6 +589,10 @@ def test_plan_line_before_a_run_and_quiet_keeps_it_out(tmp_path, capsys):
     plan = [ln for ln in err.splitlines() if ln.startswith("railquake: plan:")]
     assert rc == 0 and len(plan) == 1, err
     assert all(w in plan[0] for w in ("1 lanes", "1 batch", "1 worker", "estimated", "GB"))
+    size = re.search(r"it writes about ([\d.]+) (MB|GB)$", plan[0])  # the disk's check's figure
+    assert size, plan[0]
+    written = (tmp_path / "a.h5").stat().st_size
+    assert written <= float(size[1]) * {"MB": 1e6, "GB": 1e9}[size[2]] < 2 * written + 2e6
     (tmp_path / "b.h5").write_bytes((tmp_path / "a.h5").read_bytes())
     rc, err = cli(capsys, *argv, "--quiet", "--resume", "--out", tmp_path / "b.h5")
     assert rc == 0 and "plan:" not in err  # (a resumed complete file: no batch to run)
