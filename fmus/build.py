@@ -96,11 +96,15 @@ def unit_path(kind: str, scenario_text: str, lanes: int, out_dir, variant: str,
 
 
 def build_unit(kind: str, scenario_text: str, lanes: int = 1, out_dir=None,
-               variant: str = "ice3_23dof", log=None) -> Path:
+               variant: str = "ice3_23dof", log=None, key_text: str | None = None) -> Path:
     """Path of the FMU of ``kind`` in the cache ``out_dir`` (default
-    fmu_cache()), built now if missing, stale or damaged."""
+    fmu_cache()), built now if missing, stale or damaged.  ``key_text``:
+    what the cache keys it by where that is not the scenario text it is
+    built with (a master that sets some parameters itself, master.user_vehicle
+    units_key)."""
     layer = fmi_layer(log)
-    dest = unit_path(kind, scenario_text, lanes, out_dir or fmu_cache(), variant, layer)
+    dest = unit_path(kind, key_text or scenario_text, lanes, out_dir or fmu_cache(), variant,
+                     layer)
     if dest.exists() and check_fmu(dest) is None:
         return dest
     with _one_builder(dest):  # another process may be building it: wait, then look again
@@ -232,8 +236,9 @@ def _finish(built: Path, out: Path, layer: native.Layer) -> None:
 
 
 def build_all(scenario_text: str, lanes: int = 1, out_dir=None,
-              variant: str = "ice3_23dof", log=None, kinds=None) -> dict:
+              variant: str = "ice3_23dof", log=None, kinds=None,
+              key_text: str | None = None) -> dict:
     """{kind: path} of the units ``kinds`` (default: all three, in UNITS
     order), each built now if needed (build_unit)."""
-    return {kind: build_unit(kind, scenario_text, lanes, out_dir, variant, log)
+    return {kind: build_unit(kind, scenario_text, lanes, out_dir, variant, log, key_text)
             for kind in UNITS if kinds is None or kind in kinds}

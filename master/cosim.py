@@ -110,7 +110,7 @@ class CosimEngine:
         # the units' scenario text (without cosim.vehicle_fmu), their cache key
         self.text = user_vehicle.units_text(p)
         # the user's FMU as the vehicle: the built-in vehicle unit is not built
-        self.paths = user_vehicle.unit_paths(p, self.lanes, fmu_dir, log)
+        self.paths = user_vehicle.unit_paths(p, self.lanes, fmu_dir, log, master=True)
         # canonical order (as the monolithic), without those a user's FMU lacks
         self.channels = user_vehicle.report_outline(p).channels
         self._files = {}  # UnitFile per kind, read once for all the engine's batches

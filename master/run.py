@@ -174,7 +174,8 @@ def prepare_engine(engine: str, p: dict, log=None) -> None:
     reduction, in the cache."""
     if engine == "cosim":
         # the built-in vehicle unit not with a user's FMU (master.user_vehicle)
-        for path in user_vehicle.unit_paths(p, user_vehicle.unit_lanes(p), None, log).values():
+        for path in user_vehicle.unit_paths(p, user_vehicle.unit_lanes(p), None, log,
+                                            master=True).values():
             keep_variables(path)
     if p["solver"]["structure"] == "modal":
         System(p, log)

@@ -75,14 +75,32 @@ def units_text(p: dict) -> str:
     return to_toml(q)
 
 
-def unit_paths(p: dict, lanes: int, fmu_dir=None, log=None) -> dict:
+def units_key(p: dict) -> str:
+    """The FMU cache key of the units this master runs: units_text without
+    ``train.speed_kmh``, which the master sets on every unit before each
+    batch (fmus.protocol.setup_values), with the scenario text itself.  So a
+    sweep over the speed builds its units once, not once per case (70 s a
+    case at 201 paper lanes on the AMD machine: the builds 18 + 29 + 13 s,
+    their variable tables 9 s).  Their start values are those of the case
+    that built them; units for other tools (build-fmus, ssd, the system FMU)
+    carry their own and are keyed by the whole text (a key of this form
+    never equals one: it has no speed)."""
+    q = copy.deepcopy(p)
+    q["cosim"]["vehicle_fmu"] = ""
+    del q["train"]["speed_kmh"]
+    return "# the units of railquake's master (speed set per batch)\n" + to_toml(q)
+
+
+def unit_paths(p: dict, lanes: int, fmu_dir=None, log=None, master: bool = False) -> dict:
     """{kind: FMU path} of a co-simulation of p with units of ``lanes`` lanes:
     the structure and excitation units built (or found) in the cache
     ``fmu_dir``, and as the vehicle the user's FMU, or else the built-in unit
-    (built only then)."""
+    (built only then).  ``master``: units only this master runs, keyed by
+    units_key (else by their whole scenario text, start values included)."""
     user = fmu_path(p)
     kinds = ("structure", "excitation") if user else None
-    paths = build_all(units_text(p), lanes, fmu_dir, p["train"]["vehicle_model"], log, kinds)
+    paths = build_all(units_text(p), lanes, fmu_dir, p["train"]["vehicle_model"], log, kinds,
+                      units_key(p) if master else None)
     if user:
         paths["vehicle"] = user
     return paths

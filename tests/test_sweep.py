@@ -13,7 +13,7 @@ import pytest
 
 from railquake.master import cli, sweep
 from railquake.master.results import OutputError, partial_path
-from railquake.master.scenario import load
+from railquake.master.scenario import Scenario, load, to_toml
 from railquake.models.parameters import ParameterError
 
 TINY = Path(__file__).resolve().parent / "data" / "tiny.toml"
@@ -156,3 +156,57 @@ def test_every_case_runs_on_one_executor(tmp_path, monkeypatch, workers):
     kind = executors.InProcess if executors.worker_count(workers, 2) == 1 \
         else executors.ProcessPool
     assert type(seen[0]) is kind
+
+
+def test_a_sweep_over_speed_builds_its_units_once_and_runs_each_case_as_its_own(
+        tmp_path, monkeypatch):
+    """Through the FMUs the master's units are keyed without the speed,
+    which it sets on every unit before each batch (user_vehicle.units_key):
+    the second case of a speed sweep builds nothing, and its results equal,
+    to the bit, a run of that speed with units built for it."""
+    from railquake.fmus import build as fmu_build
+    from railquake.master.run import execute
+
+    def units(cache):
+        return sorted(d.name for d in (cache / "fmus").iterdir() if d.is_dir() and
+                      d.name.split("-")[0] in fmu_build.UNITS)
+
+    monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "swept")
+    sweep.run_sweep(load(TINY), [sweep.parse_set("train.speed_kmh=250,300")],
+                    tmp_path / "study", "all", "cosim", workers=1, progress=False, log=None)
+    assert len(units(tmp_path / "swept")) == 3  # one vehicle, structure, excitation unit
+    monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "own")
+    sc = load(TINY)
+    sc.params["train"]["speed_kmh"] = 300.0
+    sc = Scenario(None, to_toml(sc.params), sc.params)
+    execute(sc, "all", "cosim", tmp_path / "own.h5", workers=1, progress=False)
+    case = next((tmp_path / "study").glob("*300*.h5"))
+
+    def results(path):  # every statistic of the PEM and the MCM samples
+        out = {}
+        with h5py.File(path, "r") as f:
+            for group in ("channels", "mcm"):
+                f[group].visititems(lambda n, o: out.__setitem__(f"{group}/{n}", o[()])
+                                    if isinstance(o, h5py.Dataset) else None)
+        return out
+
+    a, b = results(case), results(tmp_path / "own.h5")
+    assert a.keys() == b.keys() and "mcm/motor_carbody_vertical_acc/sd" in b
+    for n in b:
+        np.testing.assert_array_equal(a[n], b[n], err_msg=n)
+    assert b["channels/motor_carbody_vertical_acc/sd"].max() > 0
+
+
+def test_the_masters_unit_key_leaves_out_only_the_speed():
+    """units_key: the same for two speeds, another for any other change;
+    never the whole-text key of units for other tools (build-fmus, ssd)."""
+    import copy
+
+    from railquake.master.user_vehicle import units_key, units_text
+
+    base = load(TINY).params
+    faster, longer = copy.deepcopy(base), copy.deepcopy(base)
+    faster["train"]["speed_kmh"] = 350.0
+    longer["bridge"]["span"] = 13.0
+    assert units_key(faster) == units_key(base) != units_key(longer)
+    assert units_key(base) != units_text(base) and "speed_kmh" not in units_key(base)
