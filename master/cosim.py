@@ -107,7 +107,8 @@ class CosimEngine:
         self.per_lane = bool(self.user_vehicle) and self.lanes > 1
         if self.user_vehicle:  # checked again here (user_vehicle.attached checks it first)
             user_vehicle.check(self.user_vehicle, p)
-        # the units' scenario text (without cosim.vehicle_fmu), their cache key
+        # the units' scenario text (without cosim.vehicle_fmu), their scenario
+        # parameter (their cache key leaves out the speed: user_vehicle.units_key)
         self.text = user_vehicle.units_text(p)
         # the user's FMU as the vehicle: the built-in vehicle unit is not built
         self.paths = user_vehicle.unit_paths(p, self.lanes, fmu_dir, log, master=True)

@@ -314,8 +314,9 @@ def available_memory() -> float | None:
 def announce(plan: Plan, p: dict, engine: str, workers: int, dask, quiet: bool,
              size: int = 0) -> None:
     """The plan in one line on stderr before the run starts (``--quiet``:
-    none), with ``size``, the bytes the run will write; a plan whose estimated peak memory exceeds the available memory
-    is refused (ParameterError naming run.lanes, exit code 2)."""
+    none), with ``size``, the bytes the run will write; a plan whose
+    estimated peak memory exceeds the available memory is refused
+    (ParameterError naming run.lanes, exit code 2)."""
     n = 1 if dask else worker_count(workers, len(plan.batches))
     seconds, peak = estimate(plan, p, engine, n)
     free = available_memory()
