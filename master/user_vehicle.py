@@ -64,10 +64,11 @@ def fmu_path(p: dict) -> Path | None:
 
 def units_text(p: dict) -> str:
     """The scenario text of the master's units: what they are built with,
-    carry, are keyed by in the FMU cache (fmus.build) and are given as their
-    ``scenario`` parameter.  That is p's text with ``cosim.vehicle_fmu``
-    blank: no unit reads it (the master swaps the vehicle unit), so where a
-    user's FMU lies keys no rebuild of the structure and excitation units."""
+    carry, are given as their ``scenario`` parameter and, for other tools,
+    are keyed by in the FMU cache (fmus.build; a run's units: units_key).
+    That is p's text with ``cosim.vehicle_fmu`` blank: no unit reads it (the
+    master swaps the vehicle unit), so where a user's FMU lies keys no
+    rebuild of the structure and excitation units."""
     if not p["cosim"]["vehicle_fmu"]:
         return to_toml(p)
     q = copy.deepcopy(p)
