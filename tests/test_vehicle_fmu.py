@@ -121,7 +121,7 @@ def test_a_users_vehicle_fmu_reproduces_the_built_in_car(fmus, tmp_path, monkeyp
     execute(sc_user, "pem", "cosim", tmp_path / "user.h5", workers=1, progress=False)
     # the built-in vehicle unit was not built, neither for the engine nor by the run
     assert built_units(tmp_path / "cache") == ["excitation", "structure"]
-    # the units carry the scenario they are keyed by, without the user's FMU
+    # the units carry the scenario they were built for, without the user's FMU
     with zipfile.ZipFile(eng.paths["structure"]) as z:
         carried = json.loads(z.read(f"resources/{CONFIG}"))["scenario"]
     assert carried == eng.text and fmus[""].name not in carried
