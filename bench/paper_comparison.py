@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import subprocess
 import sys
 import tomllib
 from pathlib import Path
@@ -295,6 +296,9 @@ def section_table3(path: Path) -> list:
     rows, check_rows = [], []
     with h5py.File(path, "r") as f:
         n_s, text = int(f.attrs["n_samples"]), str(f.attrs["scenario"])
+        time = f["time"][:]
+        w0, w1 = float(f.attrs["window_start"]), float(f.attrs["window_end"])
+        inw = (time >= w0) & (time <= w1)  # the analysis window, as the statistics'
         for name, paper in TABLE3.items():
             if name not in f["mcm"]:
                 continue
@@ -303,12 +307,17 @@ def section_table3(path: Path) -> list:
             vr = dict(zip(m["vr1_sizes"][:].tolist(), m["vr1_percent"][:].tolist()))
             rows.append([label(name) + frame_note(name, used)]
                         + [f"{p:.1f} / {fmt(vr.get(s), 4)}" for s, p in zip(SIZES, paper)])
-            sd_pem, sd_mcm = float(c["sd"][:].max()), float(m.attrs["sd_max"])
+            # both in the analysis window: the PEM's SD peaks in the start
+            # transient (t < 0.1 s) on the vertical carbody and bogie channels
+            sd_pem, sd_mcm = float(c.attrs["sd_max"]), float(m.attrs["sd_max"])
+            var_pem = float(np.mean(c["sd"][:][inw] ** 2))
+            var_mcm = float(np.mean(m["sd"][:][inw] ** 2))
             inside = inside_fraction(m["max"][:], m["min"][:], float(c.attrs["max_estimate"]),
                                      float(c.attrs["min_estimate"]))
             check_rows.append([label(name) + frame_note(name, used), fmt(sd_pem, 4),
                                fmt(sd_mcm, 4),
                                f"{100 * (sd_mcm / sd_pem - 1):+.1f} %",
+                               f"{100 * (var_mcm / var_pem - 1):+.1f} %",
                                f"{100 * inside:.1f} %"])
     per_sample = es["mcm"] / max(es["samples"], 1) / 3600
     rows.append(["CPU time (h)"] + [f"{p:.1f} / {s * per_sample:.2f}"
@@ -324,13 +333,17 @@ def section_table3(path: Path) -> list:
     out += ["VR1 is the spread of the sample extremes, so it grows with the sample "
             "size in both; its value depends on the whole distribution of the peaks, "
             "not on the method, and the paper's values are one realization of it.", "",
-            "The check the paper's Figs. 3-5 make, in numbers: the peak SD of the MCM "
+            "The check the paper's Figs. 3-5 make, in numbers, in the analysis window "
+            f"(t = {w0:.2f} to {w1:.2f} s, as every statistic here): the peak SD of the MCM "
             f"samples against PEM (sampling error of an SD about {se:.1f} % here; the "
             "peak over time of a sample SD is biased upward by a few of those, being the "
-            "largest of many noisy values), and the share of the samples whose extremes "
-            "lie inside the PEM bounds of Eq. 30:", ""]
+            "largest of many noisy values), the window-mean variance, which has no such "
+            f"bias (its sampling error at most that of one instant, {2 * se:.1f} %, and "
+            "less by the window's averaging), and the share of the samples whose "
+            "extremes lie inside the PEM bounds of Eq. 30:", ""]
     out += table(["channel", "PEM peak SD", "MCM peak SD", "MCM / PEM - 1",
-                  "samples inside the Eq. 30 bounds"], check_rows) + [""]
+                  "window-mean variance, MCM / PEM - 1", "samples inside the Eq. 30 bounds"],
+                 check_rows) + [""]
     return out
 
 
@@ -495,10 +508,10 @@ CAUSES = """## What we know of the differences
   Our MCM samples the independent processes, each from its PSD on its own
   fine harmonics (`mcm.sampler = "spectral"`, A27; files of results version
   0.2.0 drew random phases on the PEM's own bins instead, which cannot
-  show a coarse PEM grid); set against it (Sec. 7.2 above) the
-  independent-form PEM is within a few sampling errors on most channels.  Where it is not (the table says), the difference is open: on
-  the paper case the bogie vertical acceleration's PEM peak SD is above the
-  MCM one by more than the sampling error; not explained yet.
+  show a coarse PEM grid); set against it (Sec. 7.2 above, in the
+  analysis window) the independent-form PEM's window-mean variance is
+  within its sampling error, and the samples' peak SDs lie above the PEM's
+  by the upward bias of a maximum over noisy instants.
 * **Bogie and wheel-rail frequencies.**  The paper's bogie DVFs follow the
   wheelbase filter f = v / (n L_i); ours show, in addition, a band at
   37-45 Hz where the wheel-rail vertical force peaks too, the wheelsets on
@@ -558,13 +571,26 @@ def _figures(folder: Path, figures: Path, dest: Path) -> list:
     return out
 
 
+def generator_commit() -> str:
+    """The commit of this script's checkout (it may be later than the
+    results': it only reads them), or 'unknown'."""
+    try:
+        r = subprocess.run(["git", "-C", str(Path(__file__).resolve().parent), "rev-parse",
+                            "--short", "HEAD"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
+
+
 def write(folder: Path, dest: Path, figures: Path) -> str:
     """The whole document from the results in ``folder`` (of one commit)."""
     tm = times(folder)
     gone = missing(folder)
+    mine = generator_commit()
+    by = f" of commit `{mine}`" if mine not in (tm["commit"], "unknown") else ""
     parts = ["# The paper's studies, reproduced (Zeng et al. 2015, Sec. 7)", "",
-             "Written by `bench/paper_comparison.py` from the results of `make paper`, all "
-             f"of commit `{tm['commit']}`; regenerate the whole document with `make paper` "
+             f"Written by `bench/paper_comparison.py`{by} from the results of `make paper`, "
+             f"all of commit `{tm['commit']}`; regenerate the whole document with `make paper` "
              "(or, from its results, `python bench/paper_comparison.py --results "
              "results/paper`).  Every number of ours below is read from those files; the "
              "paper's are from its Tables 3-4 and the values its text quotes for the "

@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 
 from railquake.master import report, sweep
@@ -91,13 +92,19 @@ def test_paper_comparison_reads_the_studies(studies, tmp_path):
     assert "`irregularity_only/` was not run." in text and "Run on a shared machine." in text
     assert str(tmp_path) not in text and str(res) not in text  # no machine paths
     with h5py.File(res / "pem_mcm.h5", "r") as f:  # the numbers are the file's
-        sd = float(f["channels/girder_mid_lateral_acc/sd"][:].max())
+        # PEM and MCM in the same analysis window (the attributes' sd_max)
+        sd = float(f["channels/girder_mid_lateral_acc"].attrs["sd_max"])
         mcm = float(f["mcm/girder_mid_lateral_acc"].attrs["sd_max"])
+        t = f["time"][:]
+        inw = (t >= f.attrs["window_start"]) & (t <= f.attrs["window_end"])
+        var = [float(np.mean(f[g]["sd"][:][inw] ** 2)) for g in
+               ("channels/girder_mid_lateral_acc", "mcm/girder_mid_lateral_acc")]
         # the carbody in the paper's frame: the relative channel, not the absolute
-        rel = float(f["channels/motor_carbody_vertical_acc_rel/sd"][:].max())
-        absolute = float(f["channels/motor_carbody_vertical_acc/sd"][:].max())
+        rel = float(f["channels/motor_carbody_vertical_acc_rel"].attrs["sd_max"])
+        absolute = float(f["channels/motor_carbody_vertical_acc"].attrs["sd_max"])
         rel_mcm = float(f["mcm/motor_carbody_vertical_acc_rel"].attrs["sd_max"])
-    assert f"| girder mid lateral acc | {sd:.4g} | {mcm:.4g} |" in text
+    assert (f"| girder mid lateral acc | {sd:.4g} | {mcm:.4g} | {100 * (mcm / sd - 1):+.1f} % "
+            f"| {100 * (var[1] / var[0] - 1):+.1f} % |") in text
     assert f"{rel:.4g}" != f"{absolute:.4g}"  # the ground shows in the absolute one
     assert (f"| motor carbody vertical acc (relative) | {rel:.4g} | {rel_mcm:.4g} |"
             in text)
