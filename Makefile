@@ -23,10 +23,11 @@ fmus: $(STAMP)
 	$(BIN)/railquake build-fmus --out build/fmus
 
 # The paper's studies of Sec. 7 (scenarios/paper/, docs/studies.md).  LONG:
-# about 3.2 h through the FMUs on the 2-core AMD EPYC and 6.7 h on the
-# 2-core Intel, projected from measured batches (docs/performance.md, "End
-# to end on the AMD machine" and "End to end on the Intel machine"),
-# at the paper's settings (200 frequencies per source, 1500 MCM samples,
+# about 3 h through the FMUs on the 2-core AMD EPYC (measured at dfdec27:
+# Sec. 7.2 51.6 min, 7.4 89.0 min; 7.5 projected at 30-45 min; since then a
+# sweep builds its FMUs once, some 18 min less; docs/performance.md, twelfth
+# session),
+# about 6.7 h on the 2-core Intel, projected, at the paper's settings (200 frequencies per source, 1500 MCM samples,
 # 14 + 4 sweep cases).  Resumable: run it again after an
 # interruption and it goes on where it stopped.  It writes the results, their
 # reports, $(PAPER)/times.txt (the commit, each study's wall seconds, summed over
