@@ -69,11 +69,16 @@ def units_text(p: dict) -> str:
     That is p's text with ``cosim.vehicle_fmu`` blank: no unit reads it (the
     master swaps the vehicle unit), so where a user's FMU lies keys no
     rebuild of the structure and excitation units."""
+    return to_toml(_units_params(p))
+
+
+def _units_params(p: dict) -> dict:
+    """p with ``cosim.vehicle_fmu`` blank (a copy when it was not)."""
     if not p["cosim"]["vehicle_fmu"]:
-        return to_toml(p)
+        return p
     q = copy.deepcopy(p)
     q["cosim"]["vehicle_fmu"] = ""
-    return to_toml(q)
+    return q
 
 
 def units_key(p: dict) -> str:
@@ -86,8 +91,7 @@ def units_key(p: dict) -> str:
     that built them; units for other tools (build-fmus, ssd, the system FMU)
     carry their own and are keyed by the whole text (a key of this form
     never equals one: it has no speed)."""
-    q = copy.deepcopy(p)
-    q["cosim"]["vehicle_fmu"] = ""
+    q = copy.deepcopy(_units_params(p))
     del q["train"]["speed_kmh"]
     return "# the units of railquake's master (speed set per batch)\n" + to_toml(q)
 

@@ -15,6 +15,7 @@ from railquake.master import cli, sweep
 from railquake.master.results import OutputError, partial_path
 from railquake.master.scenario import Scenario, load, to_toml
 from railquake.models.parameters import ParameterError
+from test_vehicle_fmu import built_units
 
 TINY = Path(__file__).resolve().parent / "data" / "tiny.toml"
 SETS = ["train.speed_kmh=250,300", "seismic.enabled=true,false"]
@@ -167,14 +168,10 @@ def test_a_sweep_over_speed_builds_its_units_once_and_runs_each_case_as_its_own(
     from railquake.fmus import build as fmu_build
     from railquake.master.run import execute
 
-    def units(cache):
-        return sorted(d.name for d in (cache / "fmus").iterdir() if d.is_dir() and
-                      d.name.split("-")[0] in fmu_build.UNITS)
-
     monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "swept")
     sweep.run_sweep(load(TINY), [sweep.parse_set("train.speed_kmh=250,300")],
                     tmp_path / "study", "all", "cosim", workers=1, progress=False, log=None)
-    assert len(units(tmp_path / "swept")) == 3  # one vehicle, structure, excitation unit
+    assert built_units(tmp_path / "swept") == ["excitation", "structure", "vehicle"]
     monkeypatch.setattr(fmu_build, "CACHE", tmp_path / "own")
     sc = load(TINY)
     sc.params["train"]["speed_kmh"] = 300.0
