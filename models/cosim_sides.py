@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 
 from . import structure_coupling as coupling, vehicle
-from .coupled_solver import (ContactRows, CoupledSolver, Step, block_inverse,
-                             product_matrix)
+from .car_blocks import CarBlocks, car_ranges
+from .coupled_solver import ContactRows, CoupledSolver, Step, block_inverse
 from .signals import Signal
 
 
@@ -45,12 +46,19 @@ class VehicleSide:
         self.lu_M = sla.lu_factor(port.M)
         # the matrices of the step for products with the lanes: the cars are
         # not coupled to each other, so every matrix is block diagonal by car
-        # (a paper train's 3 % full: sparse, a product costs its nonzeros per
-        # lane); the step's matrix by its inverse, block diagonal too
-        self._sp = {k: product_matrix(getattr(port, k))
-                    for k in ("C", "K", "Bu", "Bv", "Dx", "Dv", "Eu", "Ev")}
-        self._A_inv = block_inverse(A)
-        self._rate_maps = {}  # h -> the matrix of predicted_rates
+        # and is applied car by car (models.car_blocks; a port whose cars
+        # cannot be told apart as one block); the step's matrix by its
+        # inverse, block diagonal too
+        nq = port.Bu.shape[1]
+        kind = {"C": "xx", "K": "xx", "Bu": "xq", "Bv": "xq", "Dx": "qx", "Dv": "qx",
+                "Eu": "qq", "Ev": "qq"}
+        self.cars = car_ranges({"x": port.n, "q": nq},
+                               [(k[0], k[1], getattr(port, name)) for name, k in kind.items()]) \
+            or {"x": [slice(0, port.n)], "q": [slice(0, nq)]}
+        blocks = lambda a, k: CarBlocks(a, self.cars[k[0]], self.cars[k[1]])
+        self._sp = {name: blocks(getattr(port, name), k) for name, k in kind.items()}
+        self._A_inv = blocks(_dense(block_inverse(A)), "xx")
+        self._rate_maps = {}  # h -> (per car: rows of f, of f', columns), ground part
         n = port.n
         self.x, self.v, self.a = (np.zeros((n, lanes)) for _ in range(3))
 
@@ -103,6 +111,46 @@ class VehicleSide:
         pt = self.port
         return pt.Dx @ self.v + pt.Dv @ self.a + pt.Eu @ qd + pt.Ev @ qdd
 
+    def forces_and_rates(self, q, qd, qdd, h: float, ag=None):
+        """``forces(q, qd)`` and ``predicted_rates(q, qd, qdd, h, ag)`` together:
+        both are linear in the same vector, so per car one stack of the
+        car's states and motion and two products with it (made once per h,
+        ``_car_maps``)."""
+        if h not in self._rate_maps:
+            self._rate_maps[h] = self._car_maps(self._rate_map(h))
+        cars, ground = self._rate_maps[h]
+        out = np.empty((2,) + q.shape)
+        for (xs, qs), (Wf, Wr) in zip(zip(self.cars["x"], self.cars["q"]), cars):
+            z = np.concatenate([self.x[xs], self.v[xs], self.a[xs], q[qs], qd[qs], qdd[qs]])
+            np.matmul(Wf, z, out=out[0, qs])
+            np.matmul(Wr, z, out=out[1, qs])
+        if ag is not None:
+            out[1] += ground @ np.vstack(ag)
+        return out[0], out[1]
+
+    def _car_maps(self, R):
+        """The maps of forces_and_rates from the rate map R over
+        [x; x'; x''; q; q'; q''; a_g; a_g']: per car the rows of the forces
+        (Dx, Dv, Eu, Ev) and of R over the car's own columns, and R's ground
+        columns (every car's)."""
+        pt, n, nq = self.port, self.port.n, self.port.Bu.shape[1]
+        R = _dense(R)
+        zx, zq = np.zeros((nq, n)), np.zeros((nq, nq))
+        D = [_dense(getattr(pt, k)) for k in ("Dx", "Dv", "Eu", "Ev")]
+        W = np.vstack([np.hstack([D[0], D[1], zx, D[2], D[3], zq, np.zeros((nq, 4))]), R])
+        cars, used = [], np.zeros(W.shape, dtype=bool)
+        for xs, qs in zip(self.cars["x"], self.cars["q"]):
+            x, qi = np.arange(n)[xs], np.arange(nq)[qs]
+            cols = np.concatenate([x, n + x, 2 * n + x, 3 * n + qi, 3 * n + nq + qi,
+                                   3 * n + 2 * nq + qi])
+            cars.append(tuple(np.ascontiguousarray(W[np.ix_(rows, cols)])
+                              for rows in (qi, nq + qi)))
+            used[np.ix_(np.concatenate([qi, nq + qi]), cols)] = True
+        used[nq:, 3 * n + 3 * nq:] = True
+        if np.any(W[~used]):
+            raise ValueError("the rate map couples two cars")
+        return cars, np.ascontiguousarray(R[:, 3 * n + 3 * nq:])
+
     def predicted_rates(self, q, qd, qdd, h: float, ag=None):
         """Secant rate of the forces over the coming step of h seconds, from a
         trial of that step with the wheelset motion extrapolated linearly
@@ -118,10 +166,7 @@ class VehicleSide:
         The trial is linear in the state and the inputs, with constant
         matrices: it is one product with its matrix (``_trial_rates`` applied
         to unit columns, made once per h), not a step."""
-        if h not in self._rate_maps:
-            self._rate_maps[h] = self._rate_map(h)
-        g, gd = (np.zeros((2, q.shape[1])),) * 2 if ag is None else ag
-        return self._rate_maps[h] @ np.vstack([self.x, self.v, self.a, q, qd, qdd, g, gd])
+        return self.forces_and_rates(q, qd, qdd, h, ag)[1]
 
     def _rate_map(self, h: float):
         """The matrix of _trial_rates over [x; x'; x''; q; q'; q''; a_g; a_g']."""
@@ -138,7 +183,7 @@ class VehicleSide:
             R = self._trial_rates(q, qd, qdd, h, ag)
         finally:
             self.restore(saved)
-        return product_matrix(R, below=0.2)
+        return R
 
     def _trial_rates(self, q, qd, qdd, h: float, ag=None):
         """predicted_rates by the trial step itself."""
@@ -160,6 +205,10 @@ class VehicleSide:
 
     def restore(self, st) -> None:
         self.x, self.v, self.a = (s.copy() for s in st)
+
+
+def _dense(a) -> np.ndarray:
+    return a.toarray() if sp.issparse(a) else np.asarray(a, float)
 
 
 def jacobian_blocks(port, n_axles: int):
@@ -306,7 +355,12 @@ class StructureSide:
             self.f_state_rate = f_rate - self._by_axle(0, qd)
             self.f_state_rate -= self._by_axle(1, qdd)
         self.t_f_state = t
-        self.st = self._with_f_state(self.f_state_at(self.st.t))
+        if self.st.t == 0.0 or self.solver.scheme.takes_start_load:
+            self.st = self._with_f_state(self.f_state_at(self.st.t))
+        # else (Newmark) the state's load stays made with the forces before
+        # (self._F_with says which): the step takes the end load alone, so the
+        # product with the contact rows that would make it again (a tenth of
+        # the quick case's structure step) is not made
 
     def _with_f_state(self, f_state):
         """The current state with the load for the forces f_state: at t = 0 (the

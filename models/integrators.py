@@ -36,6 +36,12 @@ class Scheme:
     def c2(self) -> float:
         return self.tau**2 / 6.0 if self.name == "wilson" else 0.25 * self.dt**2
 
+    @property
+    def takes_start_load(self) -> bool:
+        """Whether the step's load depends on the load at its start (Wilson's
+        f* does; Newmark's is the end load alone)."""
+        return self.name == "wilson"
+
     def load(self, f0, f1):
         """Effective load f* from the loads at t and t + dt."""
         if self.name == "wilson":

@@ -17,11 +17,10 @@ from railquake.models.system import System
 from test_step_work import SMALL, _structure_side
 
 
-@pytest.fixture(scope="module")
-def side_run():
+def _side_run(integrator: str):
     """A structure side as the unit builds it, stepped with received forces
     under irregularity and seismic lanes (the mean lane with gravity)."""
-    p = from_dict({**SMALL, "solver": {"structure": "modal"}}).params
+    p = from_dict({**SMALL, "solver": {"structure": "modal", "integrator": integrator}}).params
     sys_ = System(p)
     side = _structure_side(p, sys_)
     pem, _ = pem_plan(p, side.solver.speed)
@@ -36,6 +35,11 @@ def side_run():
         side.freeze(side.st.t, f, fr)
         side.step(exc)
     return side
+
+
+@pytest.fixture(scope="module")
+def side_run():
+    return _side_run("newmark")
 
 
 def _close(got, ref, rel=1e-13):
@@ -65,25 +69,78 @@ def test_the_wheelset_motion_is_the_old_products(side_run):
         assert np.array_equal(g, r)  # the same sums: a pick adds exact zeros
 
 
+def _saved(side):
+    return (side.st, side.f_state0, side.f_state_rate, side.t_f_state, side._F_with)
+
+
+def _restore(side, saved):
+    side.st, side.f_state0, side.f_state_rate, side.t_f_state, side._F_with = saved
+
+
+def _forces(side, seed):
+    rng = np.random.default_rng(seed)
+    shape = side.f_state0.shape
+    return 1e3 * rng.standard_normal(shape), 1e3 * rng.standard_normal(shape)
+
+
 def test_the_forces_state_part_is_the_dense_feedthrough(side_run):
     """f_state = f - Ju q - Jv q' and its rate by the per-axle blocks equal
-    the products with the block-diagonal matrices; the load the step makes
-    with them equals the load made again."""
+    the products with the block-diagonal matrices; the load the state
+    carries equals the load made again with the forces it records having
+    been made with."""
     side = side_run
-    rng = np.random.default_rng(11)
     q, qd, qdd = side.motion()
-    f, fr = 1e3 * rng.standard_normal(q.shape), 1e3 * rng.standard_normal(q.shape)
+    f, fr = _forces(side, 11)
     _close(side.f_state_from(f), f - side.Ju @ q - side.Jv @ qd)
-    saved = (side.st, side.f_state0, side.f_state_rate, side.t_f_state, side._F_with)
+    saved = _saved(side)
     try:
         side.freeze(side.st.t, f, fr)
         _close(side.f_state0, f - side.Ju @ q - side.Jv @ qd)
         _close(side.f_state_rate, fr - side.Ju @ qd - side.Jv @ qdd)
         st = side.st
-        ref = side.solver.load(st.t, st.ops, st.values, side.gravity, side.f_state_at(st.t))
+        made, with_forces = side._F_with
+        assert made is st
+        ref = side.solver.load(st.t, st.ops, st.values, side.gravity, with_forces)
         _close(st.F, ref, 1e-12)
     finally:
-        side.st, side.f_state0, side.f_state_rate, side.t_f_state, side._F_with = saved
+        _restore(side, saved)
+
+
+def test_newmark_steps_without_the_start_load_made_again(side_run):
+    """Newmark's step takes the end load alone: after a freeze the state
+    keeps the load of the forces before, and the step from it is the step
+    from the state with its load made again for the new forces, bit for bit."""
+    side = side_run
+    assert not side.solver.scheme.takes_start_load
+    f, fr = _forces(side, 12)
+    saved = _saved(side)
+    got = []
+    try:
+        for again in (False, True):
+            _restore(side, saved)
+            side.freeze(side.st.t, f, fr)
+            if again:  # as the freeze made it before
+                side.st = side._with_f_state(side.f_state_at(side.st.t))
+                assert side._F_with[1] is not saved[4][1]
+            else:
+                assert side.st is saved[0]
+            side.step(side.excitation)
+            got.append((side.st.X, side.st.V, side.st.A))
+    finally:
+        _restore(side, saved)
+    for a, b in zip(*got):
+        assert np.array_equal(a, b)
+
+
+def test_wilson_makes_the_start_load_for_the_forces_received():
+    """Wilson's step takes the start load: the freeze makes it again."""
+    side = _side_run("wilson")
+    assert side.solver.scheme.takes_start_load
+    f, fr = _forces(side, 13)
+    side.freeze(side.st.t, f, fr)
+    st = side.st
+    ref = side.solver.load(st.t, st.ops, st.values, side.gravity, side.f_state_at(st.t))
+    _close(st.F, ref, 1e-12)
 
 
 def test_a_run_of_indices_is_a_view_and_others_an_index():

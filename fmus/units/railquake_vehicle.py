@@ -194,10 +194,9 @@ class TrainVehicle(VectorSlave):
             q, qd, qdd = self._inputs_now()
             # the rate that carries the structure's linear extrapolation of
             # the forces to the vehicle's own prediction for the next step
-            f = st.forces(q, qd)
             ag = self._ground_at(self.t) if self._started and self.ground is not None \
                 else None
-            fr = st.predicted_rates(q, qd, qdd, self.p["cosim"]["step"], ag)
+            f, fr = st.forces_and_rates(q, qd, qdd, self.p["cosim"]["step"], ag)
         self.v_f[0][...] = f
         self.v_f[1][...] = fr
 
