@@ -132,6 +132,28 @@ def test_lanes_of_mixed_modes_write_into_out_as_they_scatter():
     _assert_same(out, samples.groups[0][1](t, x, speed))
 
 
+def test_lanes_in_runs_are_written_into_out_by_their_generators():
+    """A PEM batch as LaneSet makes it (the mean lane, then PEM lanes, a
+    run): the pseudo-excitation writes its lanes of ``out`` itself, the
+    values of the scatter into zeros, the mean lane 0 whatever out held."""
+    p, speed, pem = _plan(True)
+    gen = ex.LaneSet(1, pem[:7]).excitation(p, speed)
+    assert gen._direct and not gen._whole
+    t = 0.3
+    x = outline(p, build_train(p)).x0 + speed * t
+    ref = ex.zeros(len(x), 8, gen.n_supports)
+    for idx, g in gen.groups:
+        v = g(t, x, speed)
+        for (attr, s, dst), (_, _, src) in zip(_fields(ref), _fields(v)):
+            dst[..., idx] = src
+    out = ex.zeros(len(x), 8, gen.n_supports)
+    for _, _, arr in _fields(out):
+        arr.fill(np.nan)
+    assert gen(t, x, speed, out=out) is out
+    _assert_same(out, ref)
+    assert np.abs(ref.r[ex.TRACK[0]]).max() > 0
+
+
 def test_a_signal_names_the_end_a_step_instant_lands_on():
     """Signal.instant: at an end of the step the tuple whose values ``at``
     returns there, between them and in Taylor mode None."""

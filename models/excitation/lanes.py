@@ -93,6 +93,11 @@ class LaneExcitation:
         # one group of every lane in order: its generator's Values are the batch's
         self._whole = len(groups) == 1 and isinstance(self._at[0], slice) \
             and self._at[0] == slice(0, lanes)
+        # every group a run of lanes whose generator writes into given Values:
+        # into ``out`` each writes its own lanes (views), nothing to scatter
+        self._direct = all(isinstance(at, slice) and getattr(gen, "takes_out", False)
+                           for (_, gen), at in zip(groups, self._at))
+        self._rest_at = _run(self._rest) if len(self._rest) else None
 
     def __call__(self, t, x_axles, speed, out: Values | None = None):
         """The Values of every lane; ``out``: Values (the shapes Zero gives:
@@ -106,9 +111,14 @@ class LaneExcitation:
         if out is None:
             out = Zero(self.lanes, self.n_supports)(t, x_axles, speed)
         else:
-            for attr in _ATTRS:
-                for a in getattr(out, attr).values():
-                    a[..., self._rest] = 0.0
+            if self._rest_at is not None:
+                for attr in _ATTRS:
+                    for a in getattr(out, attr).values():
+                        a[..., self._rest_at] = 0.0
+            if self._direct:
+                for (_, gen), at in zip(self.groups, self._at):
+                    gen(t, x_axles, speed, out=_lanes_of(out, at))
+                return out
         for (_, gen), at in zip(self.groups, self._at):
             v = gen(t, x_axles, speed)
             for attr in _ATTRS:
@@ -119,6 +129,11 @@ class LaneExcitation:
 
 
 _ATTRS = ("r", "dr", "ddr", "ag", "dag")
+
+
+def _lanes_of(v: Values, at: slice) -> Values:
+    """Values whose arrays are views of v's at the lanes ``at``."""
+    return Values(*({k: a[..., at] for k, a in getattr(v, attr).items()} for attr in _ATTRS))
 
 
 def _run(idx):
