@@ -41,6 +41,9 @@ quick-steps the same on the quick scenario at 41 lanes (B's batch) and 449
 step-split  where an FMU step's CPU time goes on the quick scenario (41 and
             449 lanes): the master's calls, the units' output groups and
             the shared numerics, ms per step.
+car-blocks  the vehicle unit's products with its lanes (quick, 449 lanes;
+            paper, 201): each matrix dense, as CSR and car by car
+            (models.car_blocks), microseconds per product.
 user-vehicle  the quick PEM end to end by every vehicle path (the FMUs built
             before the clock starts): the built-in batched unit, a C vehicle
             FMU one instance per lane (tests/data/user_vehicle/c_vehicle.py)
@@ -795,10 +798,49 @@ def part_user_vehicle(path="scenarios/quick.toml"):
                built_in_spread=abs(xs[-1] - xs[0]) / ref)
 
 
+def part_car_blocks(cases=(("scenarios/quick.toml", 449), ("scenarios/paper_7_1.toml", 201)),
+                    reps=300):
+    """The vehicle side's matrices of the quick and the paper train applied
+    to a batch of lanes: dense, CSR and car by car."""
+    import scipy.sparse as sp
+
+    from railquake.models import variants, vehicle
+    from railquake.models.car_blocks import CarBlocks, car_product
+    from railquake.models.coupled_solver import block_inverse
+    from railquake.models.cosim_sides import VehicleSide, _dense
+    from railquake.models.integrators import scheme
+
+    for path, n in cases:
+        p = params(path)
+        train = System(p).train
+        port = vehicle.stack_ports([variants.sprung_port(train.variant, c,
+                                                         p["wheel_rail"]["wheel_radius"])
+                                    for c in train.car_params])
+        side = VehicleSide(port, scheme(p), n)
+        rng = np.random.default_rng(0)
+        got = {}
+        cars = lambda a, k: CarBlocks(a, side.cars[k[0]], side.cars[k[1]])
+        mats = {name: (np.asarray(getattr(port, name), float), k)
+                for name, k in (("C", "xx"), ("K", "xx"), ("Bu", "xq"), ("Dx", "qx"),
+                                ("Eu", "qq"), ("Ev", "qq"))}
+        mats["A_inv"] = (_dense(block_inverse(port.M + side.sc.c1 * port.C
+                                              + side.sc.c2 * port.K)), "xx")
+        for name, (a, k) in mats.items():
+            x = rng.standard_normal((a.shape[1], n))
+            got[name] = {how: round(1e6 * timeit.timeit(lambda m=m: m @ x, number=reps) / reps, 1)
+                         for how, m in (("dense", a), ("csr", sp.csr_matrix(a)),
+                                        ("cars", cars(a, k)))}
+            got[name]["fill_in_cars"] = round(cars(a, k).fill, 3)
+            got[name]["chosen"] = type(car_product(a, side.cars[k[0]], side.cars[k[1]])).__name__
+        report(f"car blocks {Path(path).stem}", lanes=n, cars=len(side.cars["x"]),
+               us_per_product=got)
+
+
 PARTS = {"A": part_a, "B": part_b, "quick": part_quick, "paper-pem": part_paper_pem,
          "paper-mcm": part_paper_mcm, "scaling": part_scaling,
          "steps": part_steps, "mono": part_mono, "batch-steps": part_batch_steps,
          "quick-steps": part_quick_steps, "step-split": part_step_split,
+         "car-blocks": part_car_blocks,
          "marshal": part_marshal, "quick-one-worker": part_quick_one_worker,
          "setup": part_setup,
          "user-vehicle": part_user_vehicle}

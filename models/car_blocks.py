@@ -5,10 +5,11 @@ sprung part and of its interface with the wheelsets (the vehicle unit's
 C, K, Bu, Bv, Dx, Dv, Eu, Ev, its step's inverse and its rate map) is block
 diagonal by car once its rows and columns are in car order, which
 models.vehicle gives them.  A product block by block multiplies none of
-the zeros between the cars: with 201-449 lanes, 3-4 times faster than CSR
-on a paper train (8 cars, 1/8 full) and 1.3-1.5 times faster than a dense
-product on the quick case's two cars (docs/performance.md, "The vehicle's
-products car by car").
+the zeros between the cars; where the blocks themselves are mostly zeros
+(the couplings with the wheelsets, 3-12 % full within a car) CSR is as
+fast or faster, so ``car_product`` picks by the blocks' density
+(`bench/bench_engines.py --part car-blocks`, docs/performance.md, "The
+co-simulation's own work cut again").
 """
 from __future__ import annotations
 
@@ -80,6 +81,21 @@ def _merge_interleaved(n_sets: int, labels: list) -> np.ndarray:
     return np.array([root(i) for i in range(n_sets)])
 
 
+# the blocks' fill from which a product car by car pays over CSR
+# (microseconds a product, quick train at 449 lanes / paper train at 201):
+# the step's inverse (52 % full within a car) 15 / 30 against CSR's 35 / 48;
+# C and K (27 %) 13 / 38 against 17 / 31; the couplings with the wheelsets
+# (3-12 %) 14 / 32 against 7-11 / 10-18
+DENSE_BLOCKS_FROM = 0.4
+
+
+def car_product(a, row_ranges: list, col_ranges: list):
+    """``a`` for products with the lanes: CarBlocks where its blocks are at
+    least DENSE_BLOCKS_FROM full, else CSR."""
+    blocks = CarBlocks(a, row_ranges, col_ranges)
+    return blocks if blocks.fill >= DENSE_BLOCKS_FROM else sp.csr_matrix(np.asarray(a, float))
+
+
 class CarBlocks:
     """A matrix applied block by block: rows ``row_ranges[c]`` take columns
     ``col_ranges[c]`` (one pair per car); its entries outside the blocks
@@ -97,6 +113,8 @@ class CarBlocks:
         if not np.array_equal(rebuilt, a):
             raise ValueError("a matrix with entries coupling two cars")
         self._covered = sum(r.stop - r.start for r, _, _ in self.blocks) == a.shape[0]
+        size = sum(b.size for _, _, b in self.blocks)
+        self.fill = np.count_nonzero(a) / size if size else 0.0  # within the blocks
 
     def __matmul__(self, x):
         x = np.asarray(x)

@@ -28,7 +28,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from . import structure_coupling as coupling, vehicle
-from .car_blocks import CarBlocks, car_ranges
+from .car_blocks import car_product, car_ranges
 from .coupled_solver import ContactRows, CoupledSolver, Step, block_inverse
 from .signals import Signal
 
@@ -46,16 +46,16 @@ class VehicleSide:
         self.lu_M = sla.lu_factor(port.M)
         # the matrices of the step for products with the lanes: the cars are
         # not coupled to each other, so every matrix is block diagonal by car
-        # and is applied car by car (models.car_blocks; a port whose cars
-        # cannot be told apart as one block); the step's matrix by its
-        # inverse, block diagonal too
+        # and is applied car by car where its blocks are dense enough, else
+        # as CSR (models.car_blocks; a port whose cars cannot be told apart
+        # as one block); the step's matrix by its inverse, block diagonal too
         nq = port.Bu.shape[1]
         kind = {"C": "xx", "K": "xx", "Bu": "xq", "Bv": "xq", "Dx": "qx", "Dv": "qx",
                 "Eu": "qq", "Ev": "qq"}
         self.cars = car_ranges({"x": port.n, "q": nq},
                                [(k[0], k[1], getattr(port, name)) for name, k in kind.items()]) \
             or {"x": [slice(0, port.n)], "q": [slice(0, nq)]}
-        blocks = lambda a, k: CarBlocks(a, self.cars[k[0]], self.cars[k[1]])
+        blocks = lambda a, k: car_product(a, self.cars[k[0]], self.cars[k[1]])
         self._sp = {name: blocks(getattr(port, name), k) for name, k in kind.items()}
         self._A_inv = blocks(_dense(block_inverse(A)), "xx")
         self._rate_maps = {}  # h -> (per car: rows of f, of f', columns), ground part
