@@ -28,6 +28,8 @@ def car_ranges(sizes: dict, matrices: list) -> dict | None:
     unless every car holds a run of every kind, the cars in the same order
     in each."""
     kinds = list(sizes)
+    if not matrices or min(sizes.values()) == 0:
+        return None
     start = dict(zip(kinds, np.cumsum([0] + [sizes[k] for k in kinds])[:-1].tolist()))
     n = sum(sizes.values())
     rows, cols = [], []
