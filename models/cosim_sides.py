@@ -52,8 +52,9 @@ class VehicleSide:
         nq = port.Bu.shape[1]
         kind = {"C": "xx", "K": "xx", "Bu": "xq", "Bv": "xq", "Dx": "qx", "Dv": "qx",
                 "Eu": "qq", "Ev": "qq"}
-        self.cars = car_ranges({"x": port.n, "q": nq},
-                               [(k[0], k[1], getattr(port, name)) for name, k in kind.items()]) \
+        coupled = [("x", "x", port.M)] + [(k[0], k[1], getattr(port, name))
+                                          for name, k in kind.items()]
+        self.cars = car_ranges({"x": port.n, "q": nq}, coupled) \
             or {"x": [slice(0, port.n)], "q": [slice(0, nq)]}
         blocks = lambda a, k: car_product(a, self.cars[k[0]], self.cars[k[1]])
         self._sp = {name: blocks(getattr(port, name), k) for name, k in kind.items()}

@@ -82,11 +82,18 @@ def test_rows_of_a_car_out_of_order_give_no_cars():
     assert car_ranges({"x": 4, "q": 4}, [("x", "x", eye), ("x", "q", a)]) is None
 
 
+@pytest.mark.parametrize("variant", ["ice3_23dof", "ice3_5dof"])
 @pytest.mark.parametrize("shaken", [False, True])
-def test_forces_and_rates_are_the_formula_and_the_trial_step(train3, shaken):
+def test_forces_and_rates_are_the_formula_and_the_trial_step(train3, shaken, variant):
     """Both outputs of one pass: the forces Dx x + Dv x' + Eu q + Ev q'
-    with the port's own matrices, the rates the trial step itself."""
+    with the port's own matrices, the rates the trial step itself (the
+    full and the condensed vehicle)."""
     p, port = train3
+    if variant != "ice3_23dof":
+        train = System(p).train
+        port = vehicle.stack_ports([variants.sprung_port(variant, c,
+                                                         p["wheel_rail"]["wheel_radius"])
+                                    for c in train.car_params])
     ground = vehicle.ground_force(port) if shaken else None
     side = VehicleSide(port, make_scheme(p), 5, ground)
     rng = np.random.default_rng(2)
