@@ -607,7 +607,7 @@ def part_step_split(sizes=(41, 449), steps=100, warm=20):
                (coupled_solver.CoupledSolver, "advance"),
                (cosim_sides.StructureSide, "freeze"), (cosim_sides.StructureSide, "_motion_of"),
                (cosim_sides.StructureSide, "outputs"), (cosim_sides.VehicleSide, "step"),
-               (cosim_sides.VehicleSide, "forces"), (cosim_sides.VehicleSide, "predicted_rates"),
+               (cosim_sides.VehicleSide, "forces_and_rates"),
                (exl.LaneExcitation, "__call__")]
     try:
         for cls, name in targets:

@@ -35,12 +35,12 @@ import railquake.master  # noqa: E402,F401  (one BLAS thread)
 from railquake.master.report import ReportError, check, window_mask  # noqa: E402
 from railquake.master.run import execute  # noqa: E402
 from railquake.master.scenario import ScenarioError, from_dict  # noqa: E402
-from railquake.models.parameters import SOURCES, ParameterError, resolve  # noqa: E402
+from railquake.models.parameters import ParameterError, resolve  # noqa: E402
+from railquake.models.parameters import TRACK_SOURCES as TRACK  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = ROOT / "scenarios" / "paper" / "pem_mcm.toml"
 CHANGED = {("pem", "sources"), ("pem", "n_irregularity")}
-TRACK = [s for s in SOURCES if not s.startswith("seismic")]
 
 
 def fine_scenario(source: str, bins: int):

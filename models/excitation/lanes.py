@@ -89,7 +89,7 @@ class LaneExcitation:
         covered = np.zeros(lanes, dtype=bool)
         for idx, _ in groups:
             covered[idx] = True
-        self._rest = np.flatnonzero(~covered)
+        rest = np.flatnonzero(~covered)
         # one group of every lane in order: its generator's Values are the batch's
         self._whole = len(groups) == 1 and isinstance(self._at[0], slice) \
             and self._at[0] == slice(0, lanes)
@@ -97,7 +97,7 @@ class LaneExcitation:
         # into ``out`` each writes its own lanes (views), nothing to scatter
         self._direct = all(isinstance(at, slice) and getattr(gen, "takes_out", False)
                            for (_, gen), at in zip(groups, self._at))
-        self._rest_at = _run(self._rest) if len(self._rest) else None
+        self._rest_at = _run(rest) if len(rest) else None
 
     def __call__(self, t, x_axles, speed, out: Values | None = None):
         """The Values of every lane; ``out``: Values (the shapes Zero gives:
